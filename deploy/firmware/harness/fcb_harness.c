@@ -1,0 +1,315 @@
+/*
+ * Firmware-in-the-loop harness for the softhand FCB firmware.
+ *
+ * Runs an AVR ELF on a simulated ATmega2560 at 16 MHz in real time (throttled
+ * to the wall clock), bridges UART0 to a pseudo-terminal (uart_pty), injects
+ * ADC voltages read from stdin and measures the PWM on the valve pins.
+ *
+ *   fcb-harness FIRMWARE.elf [--vcc-mv 5000] [--unthrottled] [--log N]
+ *   (--log: simavr log level, 0 none, 2 errors, 3 warnings (default), 4 trace)
+ *
+ * stdout (one event per line, flushed):
+ *   PTY /dev/pts/N                 the firmware's UART0 (8N1, baud ignored)
+ *   READY                          simulation running
+ *   duty F PCT SIM_US              measured duty of valve F (1..3) changed
+ *                                  (by >= 0.05 percentage points);
+ *                                  PCT = high time / period of the last full
+ *                                  PWM period (0.000 or 100.000 when the pin
+ *                                  stayed put for > 2.5 nominal periods;
+ *                                  SIM_US is then the time of its last edge)
+ *   edge F LEVEL SIM_US WALL_US    pin edge (only after `trace 1`)
+ *   rx0 SIM_US WALL_US             a 0x00 byte (frame end) reached the
+ *                                  AVR UART0 input (only after `trace 1`)
+ *   pong SIM_US WALL_US            answer to `ping`
+ *   state F LEVEL PCT SIM_US       answer to `duty?`, one line per valve
+ *   reset SIM_US                   the simulated cycle counter went back
+ *                                  (an AVR reset, e.g. by the watchdog)
+ *   bye                            after `quit`
+ * SIM_US is simulated time (cycles / 16) in microseconds; WALL_US is
+ * CLOCK_MONOTONIC in microseconds (same clock as Python's time.monotonic()).
+ *
+ * stdin commands:
+ *   adc CH MILLIVOLTS              voltage on ADC channel CH (0..15)
+ *   trace 0|1                      edge and rx0 lines off/on
+ *   duty?                          print the state of every valve
+ *   ping                           print pong
+ *   quit                           exit (also on EOF)
+ */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <inttypes.h>
+#include <math.h>
+#include <stdarg.h>
+#include <pthread.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "avr_adc.h"
+#include "avr_ioport.h"
+#include "avr_uart.h"
+#include "sim_avr.h"
+#include "sim_elf.h"
+#include "sim_time.h"
+#include "uart_pty.h"
+
+/* simavr 1.6 keeps only ADC0..7 in adc_values[8]; a conversion of ADC8
+ * reads adc_values[8], which is the next field, .temp. So ADC8 is fed via
+ * ADC_IRQ_TEMP. Make sure that layout holds. */
+_Static_assert(offsetof(avr_adc_t, temp) == offsetof(avr_adc_t, adc_values) + 8 * sizeof(uint16_t),
+               "avr_adc_t layout changed: ADC8 workaround needs review");
+
+#define N_VALVES 3
+#define NOMINAL_PERIOD_US 33280.0
+
+static avr_t *avr;
+static uart_pty_t pty;
+static avr_irq_t *adc_irq;
+
+static volatile uint32_t adc_mv[16];
+static volatile int want_quit, want_ping, want_state, trace;
+static pthread_mutex_t out_lock = PTHREAD_MUTEX_INITIALIZER;
+
+static const struct {
+    char port;
+    int bit;
+} valve_pin[N_VALVES] = {{'E', 4}, {'E', 5}, {'G', 5}};
+
+typedef struct {
+    int level;
+    int have_rise;
+    uint64_t t_rise, t_fall, t_edge; /* cycles */
+    double reported;                 /* last printed duty, NAN if none */
+    double measured;
+} valve_t;
+static valve_t valve[N_VALVES];
+
+static uint64_t wall_us(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
+}
+
+static uint64_t sim_us(uint64_t cycles) { return cycles / 16u; /* 16 MHz */ }
+
+static void out(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+static void out(const char *fmt, ...) {
+    va_list ap;
+    pthread_mutex_lock(&out_lock);
+    va_start(ap, fmt);
+    vprintf(fmt, ap);
+    va_end(ap);
+    fflush(stdout);
+    pthread_mutex_unlock(&out_lock);
+}
+
+static void report(int f, double pct, uint64_t t_cycles) {
+    valve_t *v = &valve[f];
+    v->measured = pct;
+    if (isnan(v->reported) || fabs(pct - v->reported) >= 0.05) {
+        v->reported = pct;
+        out("duty %d %.3f %" PRIu64 "\n", f + 1, pct, sim_us(t_cycles));
+    }
+}
+
+static void pin_cb(struct avr_irq_t *irq, uint32_t value, void *param) {
+    (void)irq;
+    int f = (int)(intptr_t)param;
+    valve_t *v = &valve[f];
+    int level = value ? 1 : 0;
+    if (level == v->level)
+        return;
+    uint64_t now = avr->cycle;
+    v->level = level;
+    v->t_edge = now;
+    if (trace)
+        out("edge %d %d %" PRIu64 " %" PRIu64 "\n", f + 1, level, sim_us(now), wall_us());
+    if (level) {
+        if (v->have_rise) {
+            uint64_t period = now - v->t_rise;
+            double period_us = period / 16.0;
+            /* only a real PWM period (not the end of a constant stretch) */
+            if (period_us > 0.5 * NOMINAL_PERIOD_US && period_us < 1.5 * NOMINAL_PERIOD_US &&
+                v->t_fall > v->t_rise)
+                report(f, 100.0 * (double)(v->t_fall - v->t_rise) / (double)period, now);
+        }
+        v->t_rise = now;
+        v->have_rise = 1;
+    } else {
+        v->t_fall = now;
+    }
+}
+
+static void check_constant(void) {
+    uint64_t now = avr->cycle;
+    for (int f = 0; f < N_VALVES; f++) {
+        valve_t *v = &valve[f];
+        if ((now - v->t_edge) / 16.0 > 2.5 * NOMINAL_PERIOD_US) {
+            report(f, v->level ? 100.0 : 0.0, v->t_edge);
+            v->have_rise = 0;
+        }
+    }
+}
+
+static void adc_trigger_cb(struct avr_irq_t *irq, uint32_t value, void *param) {
+    (void)irq;
+    (void)param;
+    union {
+        avr_adc_mux_t mux;
+        uint32_t v;
+    } e = {.v = value};
+    if (e.mux.kind != ADC_MUX_SINGLE)
+        return;
+    unsigned src = e.mux.src;
+    if (src < 8)
+        avr_raise_irq(adc_irq + ADC_IRQ_ADC0 + src, adc_mv[src]);
+    else if (src == 8)
+        avr_raise_irq(adc_irq + ADC_IRQ_TEMP, adc_mv[8]); /* see the assert above */
+}
+
+static void uart_in_cb(struct avr_irq_t *irq, uint32_t value, void *param) {
+    (void)irq;
+    (void)param;
+    if (trace && (value & 0xFF) == 0)
+        out("rx0 %" PRIu64 " %" PRIu64 "\n", sim_us(avr->cycle), wall_us());
+}
+
+static void *stdin_thread(void *arg) {
+    (void)arg;
+    char line[256];
+    while (fgets(line, sizeof line, stdin)) {
+        unsigned ch, mv;
+        int t;
+        if (sscanf(line, "adc %u %u", &ch, &mv) == 2) {
+            if (ch < 16)
+                adc_mv[ch] = mv;
+        } else if (sscanf(line, "trace %d", &t) == 1) {
+            trace = t;
+        } else if (strncmp(line, "duty?", 5) == 0) {
+            want_state = 1;
+        } else if (strncmp(line, "ping", 4) == 0) {
+            want_ping = 1;
+        } else if (strncmp(line, "quit", 4) == 0) {
+            break;
+        } else {
+            out("error unknown command: %s", line);
+        }
+    }
+    want_quit = 1;
+    return NULL;
+}
+
+int main(int argc, char **argv) {
+    const char *elf = NULL;
+    uint32_t vcc = 5000;
+    int throttle = 1;
+    int log_level = LOG_WARNING;
+    for (int i = 1; i < argc; i++) {
+        if (!strcmp(argv[i], "--vcc-mv") && i + 1 < argc)
+            vcc = (uint32_t)atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--log") && i + 1 < argc)
+            log_level = atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--unthrottled"))
+            throttle = 0;
+        else
+            elf = argv[i];
+    }
+    if (!elf) {
+        fprintf(stderr, "usage: %s FIRMWARE.elf [--vcc-mv MV] [--unthrottled] [--log N]\n", argv[0]);
+        return 2;
+    }
+    setvbuf(stdout, NULL, _IOLBF, 0);
+
+    elf_firmware_t fw;
+    memset(&fw, 0, sizeof fw);
+    if (elf_read_firmware(elf, &fw) != 0) {
+        fprintf(stderr, "cannot read %s\n", elf);
+        return 1;
+    }
+    /* no AVR_MCU section in the firmware: set the part here */
+    strcpy(fw.mmcu, "atmega2560");
+    fw.frequency = 16000000;
+    avr = avr_make_mcu_by_name(fw.mmcu);
+    if (!avr) {
+        fprintf(stderr, "simavr has no %s\n", fw.mmcu);
+        return 1;
+    }
+    avr_init(avr);
+    avr_load_firmware(avr, &fw);
+    avr->frequency = 16000000;
+    avr->vcc = avr->avcc = avr->aref = vcc;
+    avr->log = log_level;
+
+    for (int i = 0; i < 16; i++)
+        adc_mv[i] = 0;
+    adc_irq = avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, 0);
+    avr_irq_register_notify(adc_irq + ADC_IRQ_OUT_TRIGGER, adc_trigger_cb, NULL);
+
+    for (int f = 0; f < N_VALVES; f++) {
+        valve[f].reported = NAN;
+        avr_irq_t *p = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(valve_pin[f].port), valve_pin[f].bit);
+        avr_irq_register_notify(p, pin_cb, (void *)(intptr_t)f);
+    }
+
+    uart_pty_init(avr, &pty);
+    uart_pty_connect(&pty, '0');
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT), uart_in_cb,
+                            NULL);
+    out("PTY %s\n", pty.port[0].slavename);
+
+    pthread_t th;
+    pthread_create(&th, NULL, stdin_thread, NULL);
+    out("READY\n");
+
+    uint64_t c0 = avr->cycle, w0 = wall_us();
+    uint64_t next_check = avr->cycle;
+    for (;;) {
+        int state = avr_run(avr);
+        if (state == cpu_Done || state == cpu_Crashed) {
+            out("crashed state %d pc 0x%x\n", state, avr->pc);
+            fflush(stdout);
+            _exit(3);
+        }
+        if (avr->cycle < next_check)
+            continue;
+        next_check = avr->cycle + 1600; /* every 100 us of simulated time */
+
+        if (avr->cycle < c0) { /* avr_reset() zeroes the cycle counter */
+            out("reset %" PRIu64 "\n", sim_us(avr->cycle));
+            c0 = avr->cycle;
+            w0 = wall_us();
+        }
+        check_constant();
+        if (want_ping) {
+            want_ping = 0;
+            out("pong %" PRIu64 " %" PRIu64 "\n", sim_us(avr->cycle), wall_us());
+        }
+        if (want_state) {
+            want_state = 0;
+            for (int f = 0; f < N_VALVES; f++)
+                out("state %d %d %.3f %" PRIu64 "\n", f + 1, valve[f].level, valve[f].measured,
+                    sim_us(avr->cycle));
+        }
+        if (want_quit) {
+            out("bye\n");
+            fflush(stdout);
+            _exit(0); /* uart_pty_stop() never returns in simavr 1.6 */
+        }
+        if (throttle) {
+            uint64_t sim = sim_us(avr->cycle - c0);
+            uint64_t wall = wall_us() - w0;
+            if (sim > wall + 500) {
+                struct timespec ts = {0, (long)(sim - wall) * 1000L};
+                nanosleep(&ts, NULL);
+            } else if (wall > sim + 50000) {
+                /* host stalled: drop the debt rather than race to catch up */
+                c0 = avr->cycle;
+                w0 = wall_us();
+            }
+        }
+    }
+}

@@ -1,0 +1,1 @@
+"""softhand's services: one folder (package) per OS process."""

@@ -1,0 +1,1 @@
+"""finger-controller service."""

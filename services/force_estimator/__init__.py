@@ -1,0 +1,1 @@
+"""force-estimator service."""

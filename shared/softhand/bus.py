@@ -1,0 +1,257 @@
+"""Zenoh plumbing shared by every service: sessions, liveliness, status, bad-input counting.
+
+A service is a thin loop around pure functions; `Node` gives it what every
+service needs and nothing else: one session (loopback, multicast scouting off,
+short lease), a liveliness token `alive/<name>`, a 1 Hz `status/<name>` with its
+counters, reusable publishers, and rate-limited logging of bad input.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+import zenoh
+
+from .config import DEFAULT_ENDPOINT, DEPLOY_DIR
+from .contract import ContractError, Keys, ServiceStatus
+
+log = logging.getLogger("softhand")
+
+ZENOH_DIR = DEPLOY_DIR / "zenoh"
+_FALLBACK = {
+    "client": '{mode:"client", connect:{endpoints:[]}, scouting:{multicast:{enabled:false}, gossip:{enabled:false}},'
+    ' transport:{link:{tx:{lease:1000, keep_alive:4}}}}',
+    "router": '{mode:"router", listen:{endpoints:[]}, scouting:{multicast:{enabled:false}, gossip:{enabled:false}},'
+    ' transport:{link:{tx:{lease:1000, keep_alive:4}}}}',
+}
+
+
+def default_endpoint() -> str:
+    return os.environ.get("SOFTHAND_ENDPOINT") or DEFAULT_ENDPOINT
+
+
+def make_config(endpoint: str | None = None, mode: str = "client", config_file: str | None = None) -> zenoh.Config:
+    """A Zenoh config from deploy/zenoh (or `config_file`), endpoint overridden.
+
+    Multicast scouting is forced off whatever the file says: this machine must
+    never send discovery traffic off loopback.
+    """
+    endpoint = endpoint or default_endpoint()
+    path = Path(config_file) if config_file else ZENOH_DIR / ("router.json5" if mode == "router" else "service.json5")
+    if path.exists():
+        cfg = zenoh.Config.from_file(str(path))
+    else:
+        cfg = zenoh.Config.from_json5(_FALLBACK["router" if mode == "router" else "client"])
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    if config_file is None or endpoint != DEFAULT_ENDPOINT:
+        key = "listen/endpoints" if mode == "router" else "connect/endpoints"
+        cfg.insert_json5(key, json.dumps([endpoint]))
+    return cfg
+
+
+def open_session(endpoint: str | None = None, mode: str = "client", config_file: str | None = None,
+                 wait_s: float | None = 30.0) -> zenoh.Session:
+    """Open a session; a client retries until the router answers (services may start first).
+
+    Once open, a client reconnects by itself when the router restarts (about 1 s here).
+    """
+    deadline = None if wait_s is None else time.monotonic() + wait_s
+    delay = 0.05
+    while True:
+        try:
+            return zenoh.open(make_config(endpoint, mode, config_file))
+        except zenoh.ZError as e:
+            if mode != "client" or deadline is not None and time.monotonic() + delay > deadline:
+                raise ConnectionError(f"cannot reach the softhand router at {endpoint or default_endpoint()}: {e}") from None
+            time.sleep(delay)
+            delay = min(delay * 2, 0.5)
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; services poll it (or wait on it) in their loops."""
+
+    def __init__(self, install: bool = True):
+        self.event = threading.Event()
+        self.signum: int | None = None
+        if install and threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(s, self._handler)
+
+    def _handler(self, signum, _frame):
+        self.signum = signum
+        self.event.set()
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+    def wait(self, timeout: float) -> bool:
+        return self.event.wait(timeout)
+
+    def set(self) -> None:
+        self.event.set()
+
+
+class RateLimitedLog:
+    """At most one line per `period_s` per kind, with a count of what was suppressed."""
+
+    def __init__(self, logger: logging.Logger, period_s: float = 1.0):
+        self.logger, self.period = logger, period_s
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def __call__(self, level: int, kind: str, msg: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(kind, -1e9) >= self.period:
+            n = self._suppressed.pop(kind, 0)
+            self.logger.log(level, msg + (f" (+{n} more like it)" if n else ""))
+            self._last[kind] = now
+        else:
+            self._suppressed[kind] = self._suppressed.get(kind, 0) + 1
+
+
+class Node:
+    """One service's presence on the bus."""
+
+    def __init__(self, name: str, hand_id: str, endpoint: str | None = None,
+                 zenoh_config: str | None = None, status_hz: float = 1.0, install_signals: bool = True):
+        self.name = name
+        self.keys = Keys(hand_id)
+        self.endpoint = endpoint or default_endpoint()
+        self.log = logging.getLogger(name)
+        self.rlog = RateLimitedLog(self.log)
+        self.stop = StopFlag(install_signals)
+        self.counters: dict[str, int] = {"bad_msgs": 0}
+        self.info: dict[str, object] = {}
+        self.state = "starting"
+        self.session = self._connect(zenoh_config)
+        self._token = self.session.liveliness().declare_token(self.keys.alive(name))
+        self._status_pub = self.session.declare_publisher(self.keys.status(name))
+        self._status_period = 1.0 / status_hz
+        self._next_status = 0.0
+        self._closed = False
+        self._lock = threading.Lock()
+
+    def _connect(self, zenoh_config):
+        warned = False
+        while True:
+            try:
+                return open_session(self.endpoint, "client", zenoh_config, wait_s=1.0)
+            except ConnectionError as e:
+                if self.stop:
+                    raise
+                if not warned:
+                    self.log.warning("%s; retrying", e)
+                    warned = True
+
+    # ------------------------------------------------------------ publishing
+    def publisher(self, key: str, realtime: bool = False):
+        """Declare once, reuse. Real-time data: top priority, no batching, drop when congested."""
+        if realtime:
+            return self.session.declare_publisher(
+                key, priority=zenoh.Priority.REAL_TIME, express=True,
+                congestion_control=zenoh.CongestionControl.DROP)
+        return self.session.declare_publisher(key)
+
+    def subscribe(self, key: str, callback: Callable | None = None, ring: int | None = None):
+        """Callback subscriber, or with `ring=N` a RingChannel keeping only the newest N."""
+        if ring is not None:
+            return self.session.declare_subscriber(key, zenoh.handlers.RingChannel(ring))
+        return self.session.declare_subscriber(key, self._guard(callback))
+
+    def _guard(self, callback):
+        def run(sample):
+            try:
+                callback(sample)
+            except ContractError as e:
+                self.bad_input(str(sample.key_expr), e)
+            except Exception:  # a bug in a callback must not kill Zenoh's thread
+                self.count("callback_errors")
+                self.log.exception("callback on %s failed", sample.key_expr)
+        return run
+
+    # ------------------------------------------------------------ counting
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self.counters[name] = self.counters.get(name, 0) + n
+
+    def bad_input(self, where: str, err: Exception) -> None:
+        """Count and log (rate-limited) one bad payload; the service carries on."""
+        self.count("bad_msgs")
+        self.rlog(logging.WARNING, "bad:" + where, f"bad message on {where}: {err}")
+
+    def status_due(self, now: float | None = None) -> bool:
+        now = time.monotonic() if now is None else now
+        return now >= self._next_status
+
+    def publish_status(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now < self._next_status:
+            return
+        self._next_status = now + self._status_period
+        with self._lock:
+            counters = dict(self.counters)
+        info = {k: v for k, v in self.info.items() if isinstance(v, (int, float, str, bool))}
+        try:
+            self._status_pub.put(ServiceStatus(time.time_ns(), self.name, self.state, counters, info).encode())
+        except Exception as e:  # status is best effort
+            self.rlog(logging.WARNING, "status", f"status publish failed: {e}")
+
+    # ------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.state = "stopped"
+            self.publish_status(force=True)
+            self._token.undeclare()
+        except Exception:
+            pass
+        try:
+            self.session.close()
+        except Exception:
+            pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def setup_logging(name: str, level: str | None = None) -> None:
+    logging.basicConfig(
+        level=getattr(logging, (level or os.environ.get("SOFTHAND_LOG", "INFO")).upper(), logging.INFO),
+        format=f"%(asctime)s.%(msecs)03d {name} %(levelname)s %(message)s",
+        datefmt="%H:%M:%S",
+    )
+
+
+def live_services(session: zenoh.Session, keys: Keys, timeout_s: float = 1.0) -> list[str]:
+    """Names of services whose liveliness token is declared."""
+    names = []
+    for reply in session.liveliness().get(keys.alive_all, timeout=timeout_s):
+        try:
+            names.append(str(reply.ok.key_expr).rsplit("/", 1)[1])
+        except Exception:
+            continue
+    return sorted(set(names))
+
+
+def wait_for_services(session: zenoh.Session, keys: Keys, names, timeout_s: float) -> list[str]:
+    """Poll liveliness until every name is alive or the deadline passes; returns the missing ones."""
+    deadline = time.monotonic() + timeout_s
+    missing = sorted(set(names))
+    while True:
+        missing = sorted(set(names) - set(live_services(session, keys, 0.5)))
+        if not missing or time.monotonic() >= deadline:
+            return missing
+        time.sleep(0.1)

@@ -1,0 +1,310 @@
+"""`softhand up`: the router first, then every service as its own OS process.
+
+The launcher prefixes and streams each child's log, restarts a child that dies
+(or hangs: its liveliness token lapses while the process still exists) with a
+bounded back-off, and on Ctrl-C/SIGTERM stops the controllers and board-io
+first (they vent on the way out), then the rest, the router last: no orphans,
+no port left bound.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import IO
+
+from .bus import StopFlag, open_session
+from .config import endpoint_port
+from .contract import FINGERS, Keys
+
+log = logging.getLogger("launcher")
+
+# stop order: whatever drives valves goes first and vents on its way out
+STOP_ORDER = ("supervisor", "finger-controller", "force-estimator", "board-io", "sim-board", "recorder", "router")
+
+
+@dataclass
+class Child:
+    name: str  # liveliness name, e.g. finger-controller-2
+    argv: list[str]
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    started_at: float = 0.0
+    restart_times: list[float] = field(default_factory=list)
+    alive_seen: bool = False
+
+
+def module_available(service: str) -> bool:
+    from .cli import SERVICES
+
+    try:
+        return importlib.util.find_spec(SERVICES[service]) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def wait_port(endpoint: str, timeout_s: float) -> bool:
+    host = endpoint.split("/", 1)[1].rsplit(":", 1)[0]
+    port = endpoint_port(endpoint)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+class Stack:
+    """A set of softhand processes on one bus (used by `up`, `demo`, `--sim` runs and tests)."""
+
+    def __init__(self, endpoint: str, hand_file: str | None = None, hand_id: str | None = None,
+                 sim: bool = True, record: str | None = None, services: list[str] | None = None,
+                 router: bool = True, calibration_dir: str | None = None, extra_args: list[str] | None = None,
+                 out: IO[str] | None = None, restart: bool = True, max_restarts: int = 5,
+                 env: dict | None = None, zenoh_config: str | None = None):
+        self.endpoint = endpoint
+        self.hand_file = hand_file
+        self.hand_id = hand_id
+        self.out = out or sys.stdout
+        self.restart = restart
+        self.max_restarts = max_restarts
+        self.env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+        self._stopping = threading.Event()
+        self._lock = threading.Lock()
+        self._out_lock = threading.Lock()
+        self.events: list[tuple[float, str, str]] = []  # (time, child, what) for tests and status
+        common = ["--endpoint", endpoint]
+        if hand_file:
+            common += ["--hand", str(hand_file)]
+        if hand_id:
+            common += ["--hand-id", hand_id]
+        if calibration_dir:
+            common += ["--calibration-dir", str(calibration_dir)]
+        if zenoh_config:
+            common += ["--zenoh-config", zenoh_config]
+        common += extra_args or []
+        run = [sys.executable, "-m", "softhand", "run"]
+        wanted = services or (["sim-board"] if sim else []) + ["board-io", "force-estimator", "finger-controller"] + (
+            ["recorder"] if record else [])
+        self.children: list[Child] = []
+        if router:
+            self.children.append(Child("router", run + ["router"] + common))
+        for svc in wanted:
+            if svc == "router":
+                continue
+            if not module_available(svc):
+                self._say("launcher", f"service {svc} is not built yet; skipping")
+                continue
+            if svc == "finger-controller":
+                for i in FINGERS:
+                    self.children.append(Child(f"finger-controller-{i}", run + [svc, "--finger", str(i)] + common))
+            elif svc == "recorder":
+                self.children.append(Child("recorder", run + [svc] + common + (["--record", str(record)] if record else [])))
+            else:
+                self.children.append(Child(svc, run + [svc] + common))
+        self._session = None
+        self._threads: list[threading.Thread] = []
+
+    # ------------------------------------------------------------ output
+    def _say(self, who: str, line: str) -> None:
+        with self._out_lock:
+            try:
+                self.out.write(f"[{who}] {line}\n")
+                self.out.flush()
+            except ValueError:
+                pass
+
+    def _pump(self, child: Child, proc: subprocess.Popen) -> None:
+        for raw in iter(proc.stdout.readline, b""):
+            self._say(child.name, raw.decode(errors="replace").rstrip())
+
+    def _event(self, child: str, what: str) -> None:
+        self.events.append((time.time(), child, what))
+        self._say("launcher", f"{child}: {what}")
+
+    # ------------------------------------------------------------ processes
+    def _spawn(self, child: Child) -> None:
+        child.proc = subprocess.Popen(child.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                      stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
+        child.started_at = time.monotonic()
+        child.alive_seen = False
+        t = threading.Thread(target=self._pump, args=(child, child.proc), daemon=True)
+        t.start()
+
+    def names(self) -> list[str]:
+        return [c.name for c in self.children]
+
+    def child(self, name: str) -> Child:
+        for c in self.children:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+    def start(self, timeout_s: float = 30.0) -> "Stack":
+        for c in self.children:
+            self._spawn(c)
+            if c.name == "router":
+                if not wait_port(self.endpoint, 10.0):
+                    self.stop()
+                    raise RuntimeError(f"router did not listen on {self.endpoint}")
+        self._session = open_session(self.endpoint, "client", wait_s=10.0)
+        keys = Keys(self.hand_id or self._hand_id())
+        self._keys = keys
+        self._liveliness_sub = self._session.liveliness().declare_subscriber(
+            keys.alive_all, self._on_liveliness, history=True)
+        for target in (self._monitor,):
+            t = threading.Thread(target=target, daemon=True)
+            t.start()
+            self._threads.append(t)
+        if timeout_s:
+            missing = self.wait_alive(timeout_s)
+            if missing:
+                self._say("launcher", f"not alive after {timeout_s:.0f} s: {', '.join(missing)}")
+        return self
+
+    def _hand_id(self) -> str:
+        from .config import load_hand
+
+        return load_hand(self.hand_file).hand.id
+
+    def wait_alive(self, timeout_s: float, names: list[str] | None = None) -> list[str]:
+        from .bus import wait_for_services
+
+        names = names or self.names()
+        return wait_for_services(self._session, self._keys, names, timeout_s)
+
+    def _on_liveliness(self, sample) -> None:
+        import zenoh
+
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        try:
+            child = self.child(name)
+        except KeyError:
+            return
+        if sample.kind == zenoh.SampleKind.PUT:
+            child.alive_seen = True
+            return
+        if self._stopping.is_set() or not self.restart:
+            return
+        proc = child.proc
+        if proc is not None and proc.poll() is None and child.alive_seen:
+            # token gone but the process exists: hung (SIGSTOP, deadlock). Kill it; the monitor restarts it.
+            self._event(name, "liveliness lost while the process exists (hung): killing it")
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+    def _monitor(self) -> None:
+        while not self._stopping.wait(0.05):
+            for c in self.children:
+                p = c.proc
+                if p is None or p.poll() is None:
+                    continue
+                if self._stopping.is_set():
+                    return
+                rc = p.returncode
+                c.proc = None
+                self._event(c.name, f"exited unexpectedly with code {rc}")
+                now = time.monotonic()
+                c.restart_times = [t for t in c.restart_times if now - t < 60.0]
+                if not self.restart or len(c.restart_times) >= self.max_restarts:
+                    self._event(c.name, f"not restarting ({len(c.restart_times)} restarts in the last 60 s)")
+                    continue
+                delay = min(0.1 * (2 ** len(c.restart_times)), 2.0)
+                c.restart_times.append(now)
+                c.restarts += 1
+                if self._stopping.wait(delay):
+                    return
+                self._event(c.name, f"restarting (restart {c.restarts})")
+                self._spawn(c)
+
+    def _stop_child(self, c: Child, timeout_s: float) -> None:
+        p = c.proc
+        if p is None or p.poll() is not None:
+            return
+        try:
+            os.killpg(p.pid, signal.SIGCONT)  # a stopped child cannot handle SIGTERM
+            os.killpg(p.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            return
+        try:
+            p.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self._say("launcher", f"{c.name} did not stop in {timeout_s:.0f} s: killing")
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait(5)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Vent and stop everything, in STOP_ORDER; idempotent."""
+        if self._stopping.is_set():
+            return
+        self._stopping.set()
+        groups: dict[int, list[Child]] = {}
+        for c in self.children:
+            rank = next((i for i, pre in enumerate(STOP_ORDER) if c.name.startswith(pre)), len(STOP_ORDER))
+            groups.setdefault(rank, []).append(c)
+        for rank in sorted(groups):
+            if STOP_ORDER[min(rank, len(STOP_ORDER) - 1)] == "router" and self._session is not None:
+                self._close_session()
+            ts = [threading.Thread(target=self._stop_child, args=(c, timeout_s)) for c in groups[rank]]
+            for t in ts:
+                t.start()
+            for t in ts:
+                t.join()
+        self._close_session()
+
+    def _close_session(self) -> None:
+        if self._session is not None:
+            try:
+                self._liveliness_sub.undeclare()
+            except Exception:
+                pass
+            try:
+                self._session.close()
+            except Exception:
+                pass
+            self._session = None
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def main(args) -> int:
+    from .cli import hand_config
+
+    cfg = hand_config(args)  # validate before starting anything
+    if cfg.hand.kind == "sim" and not args.sim:
+        log.info("hand %s is a simulated hand: starting sim-board too (use --sim to say so)", cfg.hand.id)
+    sim = args.sim or cfg.hand.kind == "sim"
+    services = args.services.split(",") if args.services else None
+    stop = StopFlag()
+    stack = Stack(args.endpoint, hand_file=args.hand, hand_id=cfg.hand.id, sim=sim, record=args.record,
+                  services=services, router=not args.no_router, calibration_dir=args.calibration_dir,
+                  zenoh_config=args.zenoh_config)
+    try:
+        stack.start()
+        stack._say("launcher", f"up: {', '.join(stack.names())} on {args.endpoint} (Ctrl-C stops and vents)")
+        while not stop.wait(0.5):
+            pass
+    finally:
+        stack._say("launcher", "stopping: venting valves and stopping services")
+        stack.stop()
+        stack._say("launcher", "stopped")
+    return 0

@@ -1,0 +1,314 @@
+"""Serial protocol v1 between the board and board-io (docs/serial-protocol.md).
+
+COBS framing with a 0x00 delimiter, a CRC-16/CCITT-FALSE on every frame and a
+per-sender sequence number. Pure code: no I/O, so the sim-board, board-io, tests
+and fuzzers share one codec.
+"""
+
+from __future__ import annotations
+
+import binascii
+import struct
+from dataclasses import dataclass, field
+
+PROTOCOL_VERSION = 1
+MAX_ENCODED_LEN = 64
+DUTY_FULL = 10000  # 0.01 % units
+
+T_HELLO = 0x01
+T_SENSORS = 0x02
+T_STATUS = 0x03
+T_DUTY = 0x10
+T_CONFIG = 0x11
+T_HELLO_REQ = 0x12
+
+BOARD_SIM = 0
+BOARD_FCB = 1
+BOARD_FCB_SIMAVR = 2
+
+FLAG_WATCHDOG_VENTED = 0x01
+FLAG_ACTIVE = 0x02
+
+
+class ProtocolError(ValueError):
+    """A frame that cannot be decoded; `kind` names the counter it goes to."""
+
+    def __init__(self, kind: str, detail: str):
+        super().__init__(f"{kind}: {detail}")
+        self.kind = kind
+
+
+def crc16(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE (check value 0x29B1), in C via binascii."""
+    return binascii.crc_hqx(data, 0xFFFF)
+
+
+def cobs_encode(data: bytes) -> bytes:
+    """Consistent Overhead Byte Stuffing: the output holds no 0x00 byte."""
+    out = bytearray(b"\x00")
+    code_idx = 0
+    code = 1
+    for b in data:
+        if b == 0:
+            out[code_idx] = code
+            code_idx = len(out)
+            out.append(0)
+            code = 1
+        else:
+            out.append(b)
+            code += 1
+            if code == 0xFF:
+                out[code_idx] = code
+                code_idx = len(out)
+                out.append(0)
+                code = 1
+    out[code_idx] = code
+    return bytes(out)
+
+
+def cobs_decode(data: bytes) -> bytes:
+    out = bytearray()
+    idx = 0
+    n = len(data)
+    while idx < n:
+        code = data[idx]
+        if code == 0:
+            raise ProtocolError("cobs", "zero byte inside frame")
+        end = idx + code
+        if end > n:
+            raise ProtocolError("cobs", "block runs past end of frame")
+        out += data[idx + 1 : end]
+        idx = end
+        if code != 0xFF and idx < n:
+            out.append(0)
+    return bytes(out)
+
+
+# ----------------------------------------------------------------- messages
+
+
+@dataclass(frozen=True)
+class Hello:
+    protocol_version: int
+    n_fingers: int
+    sensor_rate_hz: int
+    board_kind: int
+    firmware: str
+
+    TYPE = T_HELLO
+
+
+@dataclass(frozen=True)
+class Sensors:
+    board_us: int
+    flex_adc: tuple[int, ...]
+    fsr_adc: tuple[int, ...]
+    pressure_adc: tuple[int, ...]
+
+    TYPE = T_SENSORS
+
+
+@dataclass(frozen=True)
+class Status:
+    board_us: int
+    flags: int
+    watchdog_trips: int
+    rx_good: int
+    rx_bad: int
+    duty: tuple[int, ...]  # 0.01 % units, as applied
+
+    TYPE = T_STATUS
+
+    @property
+    def watchdog_vented(self) -> bool:
+        return bool(self.flags & FLAG_WATCHDOG_VENTED)
+
+
+@dataclass(frozen=True)
+class Duty:
+    duty: tuple[int, ...]  # 0.01 % units
+
+    TYPE = T_DUTY
+
+
+@dataclass(frozen=True)
+class Config:
+    sensor_rate_hz: int
+
+    TYPE = T_CONFIG
+
+
+@dataclass(frozen=True)
+class HelloReq:
+    TYPE = T_HELLO_REQ
+
+
+Message = Hello | Sensors | Status | Duty | Config | HelloReq
+
+
+def _payload(msg: Message) -> bytes:
+    if isinstance(msg, Sensors):
+        n = len(msg.flex_adc)
+        if not (len(msg.fsr_adc) == len(msg.pressure_adc) == n):
+            raise ValueError("Sensors: channel tuples differ in length")
+        vals = []
+        for i in range(n):
+            vals += (msg.flex_adc[i], msg.fsr_adc[i], msg.pressure_adc[i])
+        return struct.pack(f"<I{3 * n}H", msg.board_us & 0xFFFFFFFF, *vals)
+    if isinstance(msg, Duty):
+        for d in msg.duty:
+            if not 0 <= d <= DUTY_FULL:
+                raise ValueError(f"Duty: {d} outside 0..{DUTY_FULL}")
+        return struct.pack(f"<{len(msg.duty)}H", *msg.duty)
+    if isinstance(msg, Status):
+        return struct.pack(
+            f"<IBHHH{len(msg.duty)}H",
+            msg.board_us & 0xFFFFFFFF,
+            msg.flags,
+            msg.watchdog_trips & 0xFFFF,
+            msg.rx_good & 0xFFFF,
+            msg.rx_bad & 0xFFFF,
+            *msg.duty,
+        )
+    if isinstance(msg, Hello):
+        fw = msg.firmware.encode("ascii", "replace")[:8].ljust(8, b"\x00")
+        return struct.pack("<BBHB", msg.protocol_version, msg.n_fingers, msg.sensor_rate_hz, msg.board_kind) + fw
+    if isinstance(msg, Config):
+        return struct.pack("<H", msg.sensor_rate_hz)
+    if isinstance(msg, HelloReq):
+        return b""
+    raise TypeError(f"not a protocol message: {msg!r}")
+
+
+def encode_frame(msg: Message, seq: int) -> bytes:
+    """Message -> bytes on the wire (COBS frame plus 0x00 delimiter)."""
+    raw = struct.pack("<BH", msg.TYPE, seq & 0xFFFF) + _payload(msg)
+    raw += struct.pack("<H", crc16(raw))
+    return cobs_encode(raw) + b"\x00"
+
+
+def decode_raw(raw: bytes, n_fingers: int) -> tuple[int, Message]:
+    """Un-COBSed frame -> (seq, message). Raises ProtocolError."""
+    if len(raw) < 5:
+        raise ProtocolError("length", f"frame of {len(raw)} bytes is shorter than 5")
+    (crc,) = struct.unpack_from("<H", raw, len(raw) - 2)
+    if crc16(raw[:-2]) != crc:
+        raise ProtocolError("crc", "checksum mismatch")
+    typ, seq = struct.unpack_from("<BH", raw, 0)
+    body = raw[3:-2]
+    n = n_fingers
+    expected = {
+        T_HELLO: 13,
+        T_SENSORS: 4 + 6 * n,
+        T_STATUS: 11 + 2 * n,
+        T_DUTY: 2 * n,
+        T_CONFIG: 2,
+        T_HELLO_REQ: 0,
+    }.get(typ)
+    if expected is None:
+        raise ProtocolError("type", f"unknown frame type 0x{typ:02x}")
+    if len(body) != expected:
+        raise ProtocolError("length", f"type 0x{typ:02x} wants {expected} payload bytes, got {len(body)}")
+    if typ == T_SENSORS:
+        vals = struct.unpack_from(f"<I{3 * n}H", body)
+        ch = vals[1:]
+        return seq, Sensors(vals[0], tuple(ch[0::3]), tuple(ch[1::3]), tuple(ch[2::3]))
+    if typ == T_DUTY:
+        duty = struct.unpack(f"<{n}H", body)
+        if any(d > DUTY_FULL for d in duty):
+            raise ProtocolError("range", f"duty above {DUTY_FULL}: {duty}")
+        return seq, Duty(duty)
+    if typ == T_STATUS:
+        vals = struct.unpack(f"<IBHHH{n}H", body)
+        return seq, Status(vals[0], vals[1], vals[2], vals[3], vals[4], tuple(vals[5:]))
+    if typ == T_HELLO:
+        pv, nf, rate, kind = struct.unpack_from("<BBHB", body)
+        fw = body[5:13].rstrip(b"\x00").decode("ascii", "replace")
+        return seq, Hello(pv, nf, rate, kind, fw)
+    if typ == T_CONFIG:
+        (rate,) = struct.unpack("<H", body)
+        if not 1 <= rate <= 2000:
+            raise ProtocolError("range", f"sensor rate {rate} outside 1..2000 Hz")
+        return seq, Config(rate)
+    return seq, HelloReq()
+
+
+@dataclass
+class DecoderCounters:
+    frames_good: int = 0
+    frames_bad: int = 0
+    bytes_dropped: int = 0
+    by_kind: dict[str, int] = field(default_factory=dict)
+
+
+class FrameDecoder:
+    """Streaming decoder: feed arbitrary byte chunks, get whole messages back.
+
+    Survives garbage, truncation and bit flips: a bad frame is counted and the
+    decoder resynchronises on the next 0x00 delimiter.
+    """
+
+    def __init__(self, n_fingers: int):
+        self.n_fingers = n_fingers
+        self._buf = bytearray()
+        self._overflow = False
+        self.counters = DecoderCounters()
+        self.last_error: str | None = None
+
+    def _bad(self, kind: str, detail: str) -> None:
+        c = self.counters
+        c.frames_bad += 1
+        c.by_kind[kind] = c.by_kind.get(kind, 0) + 1
+        self.last_error = f"{kind}: {detail}"
+
+    def feed(self, data: bytes) -> list[tuple[int, Message]]:
+        out: list[tuple[int, Message]] = []
+        start = 0
+        while True:
+            z = data.find(b"\x00", start)
+            if z < 0:
+                chunk = data[start:]
+                if not self._overflow:
+                    self._buf += chunk
+                    if len(self._buf) > MAX_ENCODED_LEN:
+                        self.counters.bytes_dropped += len(self._buf)
+                        self._buf.clear()
+                        self._overflow = True
+                        self._bad("overlong", f"no delimiter within {MAX_ENCODED_LEN} bytes")
+                else:
+                    self.counters.bytes_dropped += len(chunk)
+                return out
+            chunk = data[start:z]
+            start = z + 1
+            if self._overflow:
+                self.counters.bytes_dropped += len(chunk)
+                self._overflow = False
+                self._buf.clear()
+                continue
+            self._buf += chunk
+            enc = bytes(self._buf)
+            self._buf.clear()
+            if not enc:
+                continue  # empty frame: resync marker
+            if len(enc) > MAX_ENCODED_LEN:
+                self.counters.bytes_dropped += len(enc)
+                self._bad("overlong", f"{len(enc)} encoded bytes")
+                continue
+            try:
+                out.append(decode_raw(cobs_decode(enc), self.n_fingers))
+                self.counters.frames_good += 1
+            except ProtocolError as e:
+                self.counters.bytes_dropped += len(enc)
+                self._bad(e.kind, str(e))
+            except struct.error as e:  # defensive: never let a frame crash the reader
+                self.counters.bytes_dropped += len(enc)
+                self._bad("struct", str(e))
+
+
+def duty_pct_to_wire(duty_pct: float) -> int:
+    """0..100 % -> 0..10000, rounded; NaN and out-of-range are clamped to safe values."""
+    if not duty_pct == duty_pct or duty_pct <= 0.0:  # NaN or <= 0 -> vented
+        return 0
+    if duty_pct >= 100.0:
+        return DUTY_FULL
+    return int(round(duty_pct * 100.0))

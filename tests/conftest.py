@@ -1,0 +1,110 @@
+"""Shared fixtures: every test gets its own Zenoh port and hand id (key prefix)."""
+
+from __future__ import annotations
+
+import io
+import itertools
+import os
+import socket
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def hand_id() -> str:
+    return "t" + uuid.uuid4().hex[:10]
+
+
+@pytest.fixture
+def runtime_dir(tmp_path, monkeypatch) -> Path:
+    d = tmp_path / "run"
+    d.mkdir()
+    monkeypatch.setenv("SOFTHAND_RUNTIME_DIR", str(d))
+    return d
+
+
+class LogBuffer(io.TextIOBase):
+    """Collects the launcher's prefixed child logs (printed on failure by pytest's capture)."""
+
+    def __init__(self):
+        self.lines: list[str] = []
+        self._lock = threading.Lock()
+
+    def write(self, s: str) -> int:
+        with self._lock:
+            self.lines.extend(s.splitlines())
+        sys.stdout.write(s)
+        return len(s)
+
+    def text(self) -> str:
+        with self._lock:
+            return "\n".join(self.lines)
+
+
+@pytest.fixture
+def stack_factory(endpoint, hand_id, runtime_dir, tmp_path):
+    """Start real processes (router + services) on this test's own port and prefix."""
+    from softhand.launcher import Stack
+
+    stacks = []
+
+    def make(services=None, sim=True, record=None, calibration_dir=None, timeout_s=30.0, **kw):
+        logs = LogBuffer()
+        st = Stack(endpoint, hand_id=hand_id, sim=sim, record=record, services=services,
+                   calibration_dir=str(calibration_dir or tmp_path / "calibration"), out=logs, **kw)
+        st.logs = logs
+        stacks.append(st)
+        st.start(timeout_s=timeout_s)
+        return st
+
+    yield make
+    for st in stacks:
+        st.stop()
+
+
+@pytest.fixture
+def session(endpoint):
+    """A plain client session on the test's bus (the router must be started by the test)."""
+    from softhand.bus import open_session
+
+    sessions = []
+
+    def make():
+        s = open_session(endpoint, "client", wait_s=15.0)
+        sessions.append(s)
+        return s
+
+    yield make
+    for s in sessions:
+        s.close()
+
+
+def wait_until(pred, timeout_s: float, interval_s: float = 0.02, what: str = "condition"):
+    """Poll `pred` until it returns a truthy value or the deadline passes (then fail)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        v = pred()
+        if v:
+            return v
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(interval_s)

@@ -1,0 +1,346 @@
+"""Firmware-in-the-loop tests: deploy/firmware on simavr via fcb-harness.
+
+Build: make -C deploy/firmware all sim (done by the fw_build fixture).
+Run:   PYTHONPATH=shared pytest tests/firmware -v
+"""
+
+from __future__ import annotations
+
+import itertools
+import random
+import statistics
+import subprocess
+import time
+
+import pytest
+from softhand import protocol as p
+
+from fcb_sim import FCB_ELF, PWM_PERIOD_S, PWM_STEP_PCT, SIM_ELF, missing_tools
+
+_missing = missing_tools()
+pytestmark = [
+    pytest.mark.firmware,
+    pytest.mark.skipif(_missing is not None, reason=_missing or ""),
+]
+
+
+def _adc_counts(mv: int, vref: int = 5000) -> int:
+    return min(1023, mv * 1024 // vref)
+
+
+def _parse(lines, kind):
+    out = []
+    for _, s in lines:
+        parts = s.split()
+        if parts and parts[0] == kind:
+            out.append(parts[1:])
+    return out
+
+
+@pytest.mark.timeout(300)
+def test_build_and_size(fw_build):
+    for elf in (FCB_ELF, SIM_ELF):
+        assert elf.exists()
+    assert FCB_ELF.with_suffix(".hex").exists()
+    r = subprocess.run(
+        ["avr-size", "-A", str(FCB_ELF)], capture_output=True, text=True, check=True
+    )
+    sec = {}
+    for line in r.stdout.splitlines():
+        parts = line.split()
+        if len(parts) >= 2 and parts[0].startswith(".") and parts[1].isdigit():
+            sec[parts[0]] = int(parts[1])
+    flash = sec.get(".text", 0) + sec.get(".data", 0)
+    ram = sec.get(".data", 0) + sec.get(".bss", 0)
+    print(
+        f"\nFCB firmware: flash {flash} B of 253952 (256 KiB less 8 KiB bootloader), RAM {ram} B of 8192 static"
+    )
+    assert flash < 253952
+    assert ram < 4096  # leaves at least half the SRAM for the stack
+
+
+@pytest.mark.timeout(60)
+def test_hello_on_request(harness):
+    start = len(harness.frames)
+    harness.send(p.HelloReq())
+    hello = harness.wait_frame(lambda m: isinstance(m, p.Hello), timeout=3, start=start)
+    assert hello is not None, "no HELLO in answer to HELLO_REQ"
+    assert hello.protocol_version == 1
+    assert hello.n_fingers == 3
+    assert hello.board_kind == p.BOARD_FCB_SIMAVR
+    assert hello.sensor_rate_hz == 60
+    assert hello.firmware.startswith("fcb-")
+
+
+@pytest.mark.timeout(60)
+def test_status_at_boot_and_1hz(harness):
+    st1 = harness.status(timeout=2.5)
+    st2 = harness.status(timeout=2.5)
+    assert st1 is not None and st2 is not None
+    # boot state: vented (no host has driven the valves), no trip counted
+    assert st1.flags & p.FLAG_WATCHDOG_VENTED
+    assert not st1.flags & p.FLAG_ACTIVE
+    assert st1.watchdog_trips == 0
+    assert st1.duty == (0, 0, 0)
+    dt = (st2.board_us - st1.board_us) & 0xFFFFFFFF
+    assert 0.95e6 <= dt <= 1.05e6
+
+
+@pytest.mark.timeout(60)
+def test_adc_injection_reaches_sensors(harness):
+    # A0..A8 = flex 1..3, FSR 1..3, pressure 1..3; distinct values per channel
+    mv = [2500, 100, 1000, 1500, 2000, 3000, 3500, 4000, 4900]
+    for ch, v in enumerate(mv):
+        harness.cmd(f"adc {ch} {v}")
+    want = [_adc_counts(v) for v in mv]
+
+    def matches(m):
+        if not isinstance(m, p.Sensors):
+            return False
+        got = list(m.flex_adc) + list(m.fsr_adc) + list(m.pressure_adc)
+        return all(abs(g - w) <= 1 for g, w in zip(got, want))
+
+    s = harness.wait_frame(matches, timeout=3)
+    assert s is not None, f"no SENSORS with {want}; last: {harness.frames[-1:]}"
+    assert s.flex_adc[0] in (511, 512)  # 2.5 V at AVcc = 5 V
+    # and at the default 60 Hz
+    n0 = len(harness.frames)
+    t0 = time.monotonic()
+    time.sleep(1.0)
+    sensors = [f for f in harness.frames[n0:] if isinstance(f[2], p.Sensors)]
+    rate = len(sensors) / (time.monotonic() - t0)
+    assert 45 <= rate <= 75, rate
+
+
+@pytest.mark.timeout(60)
+def test_duty_drives_pwm(harness):
+    start = len(harness.lines)
+    with harness.keepalive((5000, 1234, 10000)):
+        d1 = harness.wait_duty(
+            1, 50 - PWM_STEP_PCT, 50 + PWM_STEP_PCT, timeout=3, start=start
+        )
+        d2 = harness.wait_duty(
+            2, 12.34 - PWM_STEP_PCT, 12.34 + PWM_STEP_PCT, timeout=3, start=start
+        )
+        harness.wait_duty(3, 99.99, 100.0, timeout=3, start=start)
+        st = harness.status(timeout=2.5, pred=lambda s: s.duty[0] != 0)
+    assert st is not None
+    # STATUS reports exactly what the pin applies: 1/256 steps
+    assert st.duty == (5000, 1250, 10000)
+    assert st.flags & p.FLAG_ACTIVE and not st.flags & p.FLAG_WATCHDOG_VENTED
+    assert abs(d1 - st.duty[0] / 100) < 0.1
+    assert abs(d2 - st.duty[1] / 100) < 0.1
+    # finger 3 at 100 % is simply on
+    harness.cmd("duty?")
+    state3 = harness.wait_line(
+        lambda s: s.startswith("state 3 "), timeout=2, start=start
+    ).split()
+    assert state3[2] == "1"
+
+
+@pytest.mark.timeout(60)
+def test_watchdog_vents_without_duty(harness):
+    harness.cmd("trace 1")
+    before = harness.status(timeout=2.5)
+    assert before is not None
+    start_lines = len(harness.lines)
+    with harness.keepalive((5000, 0, 0)):
+        harness.wait_duty(1, 49, 51, timeout=3, start=start_lines)
+        time.sleep(0.3)
+    t_stop = time.monotonic()
+    tripped = harness.status(
+        timeout=1.5, pred=lambda s: s.flags & p.FLAG_WATCHDOG_VENTED
+    )
+    assert tripped is not None, "no STATUS with the watchdog flag"
+    assert time.monotonic() - t_stop < 1.0
+    assert tripped.watchdog_trips == before.watchdog_trips + 1
+    assert tripped.duty == (0, 0, 0)
+    assert not tripped.flags & p.FLAG_ACTIVE
+    # let a few PWM periods pass to prove the pin stays off
+    time.sleep(5 * PWM_PERIOD_S)
+    harness.cmd("ping")
+    harness.wait_line(lambda s: s.startswith("pong"), timeout=2, start=start_lines)
+    lines = harness.lines[start_lines:]
+    rx0 = [int(x[0]) for x in _parse(lines, "rx0")]
+    edges = [(int(x[1]), int(x[2])) for x in _parse(lines, "edge") if x[0] == "1"]
+    assert rx0 and edges
+    t_last_duty = rx0[-1]  # keep-alive stopped: the last frame end is the last DUTY
+    last_fall = max(t for lvl, t in edges if lvl == 0)
+    last_rise = max(t for lvl, t in edges if lvl == 1)
+    assert last_rise < last_fall, "valve switched on again after the vent"
+    dt = last_fall - t_last_duty
+    print(
+        f"\nvent: last DUTY frame end -> pin off for good: {dt / 1000:.2f} ms (sim time)"
+    )
+    assert dt <= 250_000 + PWM_PERIOD_S * 1e6 + 1000
+    # it kept running until (nearly) the 250 ms deadline
+    assert last_rise >= t_last_duty + 250_000 - 2 * PWM_PERIOD_S * 1e6
+    # the next valid DUTY clears the flag and applies
+    harness.send(p.Duty((2500, 0, 0)))
+    st = harness.status(
+        timeout=2.5, pred=lambda s: not s.flags & p.FLAG_WATCHDOG_VENTED
+    )
+    assert st is not None and st.duty[0] == 2500
+
+
+def _garbage(seed: int) -> tuple[bytes, list[bytes]]:
+    """A seeded random byte stream plus hand-made invalid frames."""
+    rng = random.Random(seed)
+    chunks = []
+    for _ in range(20):
+        n = rng.randint(1, 120)
+        chunks.append(bytes(rng.getrandbits(8) for _ in range(n)))
+        if rng.random() < 0.5:
+            chunks.append(b"\x00")
+    # an overlong run, and one just over the 64-byte limit
+    chunks.append(bytes(rng.randint(1, 255) for _ in range(300)) + b"\x00")
+    chunks.append(bytes(rng.randint(1, 255) for _ in range(65)) + b"\x00")
+    stream = b"\x00" + b"".join(chunks) + b"\x00"
+
+    def frame(typ: int, payload: bytes, seq: int = 1, crc_xor: int = 0) -> bytes:
+        import struct
+
+        raw = struct.pack("<BH", typ, seq) + payload
+        raw += struct.pack("<H", p.crc16(raw) ^ crc_xor)
+        return p.cobs_encode(raw) + b"\x00"
+
+    import struct
+
+    bad = [
+        frame(p.T_DUTY, struct.pack("<3H", 10001, 0, 0)),  # duty out of range
+        frame(p.T_CONFIG, struct.pack("<H", 0)),  # rate out of range
+        frame(p.T_CONFIG, struct.pack("<H", 2001)),
+        frame(p.T_DUTY, struct.pack("<3H", 1, 2, 3), crc_xor=0x0100),  # bad CRC
+        frame(p.T_DUTY, struct.pack("<2H", 1, 2)),  # wrong length
+        frame(0x7F, b""),  # unknown type
+        frame(p.T_SENSORS, bytes(22)),  # a board->host type
+        p.encode_frame(p.Duty((1, 2, 3)), 9)[:-4] + b"\x00",  # truncated
+        b"\x05\x01\x00",  # malformed COBS (block runs past the end)
+    ]
+    return stream, bad
+
+
+@pytest.mark.timeout(90)
+def test_garbage_does_not_wedge(harness):
+    before = harness.status(timeout=2.5)
+    assert before is not None
+    stream, bad = _garbage(seed=0x50F7)
+    ref = p.FrameDecoder(3)
+    ref.feed(stream)
+    assert ref.counters.frames_good == 0
+    expected_bad = ref.counters.frames_bad + len(bad)
+
+    rng = random.Random(1)
+    i = 0
+    while i < len(stream):  # in uneven chunks
+        n = rng.randint(1, 200)
+        harness.write(stream[i : i + n])
+        i += n
+        time.sleep(0.002)
+    for b in bad:
+        harness.write(b)
+    harness.write(b"\x00")
+
+    # still answering, and counted every bad frame
+    start = len(harness.frames)
+    harness.send(p.HelloReq())
+    hello = harness.wait_frame(lambda m: isinstance(m, p.Hello), timeout=3, start=start)
+    assert hello is not None, "no HELLO after the garbage"
+    assert hello.sensor_rate_hz == 60  # the bad CONFIGs changed nothing
+    with harness.keepalive((3000, 0, 0)):
+        st = harness.status(
+            timeout=2.5, pred=lambda s: s.duty[0] == 3000 or s.rx_bad != before.rx_bad
+        )
+        st = harness.status(timeout=2.5)
+    assert st is not None
+    assert st.duty[0] == pytest.approx(3000, abs=20)
+    got_bad = (st.rx_bad - before.rx_bad) & 0xFFFF
+    print(
+        f"\ngarbage: {len(stream)} random bytes + {len(bad)} bad frames -> rx_bad +{got_bad} (expected {expected_bad})"
+    )
+    assert got_bad == expected_bad
+    # no reset: the board clock kept running
+    assert ((st.board_us - before.board_us) & 0xFFFFFFFF) < 30e6
+    assert st.board_us > before.board_us
+
+
+def _measure_rate(harness, rate: int, seconds: float = 2.0):
+    start = len(harness.frames)
+    harness.send(p.Config(rate))
+    # (the boot HELLO may still be in flight: wait for the one with the new rate)
+    hello = harness.wait_frame(
+        lambda m: isinstance(m, p.Hello) and m.sensor_rate_hz == rate,
+        timeout=3,
+        start=start,
+    )
+    assert hello is not None, "no HELLO in answer to CONFIG"
+    time.sleep(0.2)
+    # count from here: joining mid-stream may cost one bad frame at connect
+    bad0 = harness.decoder.counters.frames_bad
+    n0 = len(harness.frames)
+    t0 = time.monotonic()
+    time.sleep(seconds)
+    t1 = time.monotonic()
+    got = [(t, seq, m) for t, seq, m in harness.frames[n0:] if isinstance(m, p.Sensors)]
+    assert len(got) > 10
+    seqs = [seq for _, seq, _ in harness.frames[n0:]]
+    gaps = sum(((b - a) & 0xFFFF) - 1 for a, b in itertools.pairwise(seqs))
+    board_span = (got[-1][2].board_us - got[0][2].board_us) & 0xFFFFFFFF
+    board_rate = (len(got) - 1) / (board_span / 1e6)
+    wall_rate = len(got) / (t1 - t0)
+    return board_rate, wall_rate, gaps, harness.decoder.counters.frames_bad - bad0
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("rate", [1000, 2000])
+def test_sensor_rate(harness, rate):
+    board_rate, wall_rate, gaps, bad = _measure_rate(harness, rate)
+    print(
+        f"\nCONFIG {rate}: {board_rate:.1f} frames/s in board time, {wall_rate:.1f} frames/s wall, "
+        f"{gaps} seq gaps, {bad} bad frames at the host"
+    )
+    assert board_rate == pytest.approx(rate, rel=0.02)
+    assert gaps == 0
+    assert bad == 0
+    assert wall_rate >= 0.8 * rate  # the simulation holds (about) real time
+
+
+@pytest.mark.timeout(120)
+def test_duty_to_pin_latency(harness):
+    harness.cmd("trace 1")
+    off_sim, off_wall, on_sim = [], [], []
+    for _ in range(8):
+        # on: 0 -> 100 %
+        start = len(harness.lines)
+        harness.send(p.Duty((10000, 0, 0)))
+        rise = harness.wait_line(
+            lambda s: s.startswith("edge 1 1 "), timeout=2, start=start
+        ).split()
+        rx = [x for x in _parse(harness.lines[start:], "rx0")]
+        on_sim.append(int(rise[3]) - int(rx[0][0]))
+        time.sleep(0.02 + random.random() * PWM_PERIOD_S)
+        # off: 100 -> 0 %
+        start = len(harness.lines)
+        t_off = harness.send(p.Duty((0, 0, 0)))
+        fall = harness.wait_line(
+            lambda s: s.startswith("edge 1 0 "), timeout=2, start=start
+        ).split()
+        rx = [x for x in _parse(harness.lines[start:], "rx0")]
+        off_sim.append(int(fall[3]) - int(rx[0][0]))
+        off_wall.append(int(fall[4]) / 1e6 - t_off)
+        time.sleep(0.02)
+    ms = lambda xs: ", ".join(f"{x / 1000:.2f}" for x in xs)
+    print(f"\nDUTY->pin off, sim (frame end at AVR UART -> edge), ms: {ms(off_sim)}")
+    print(
+        f"DUTY->pin off, wall (pty write -> edge), ms: {', '.join(f'{x * 1000:.2f}' for x in off_wall)}"
+    )
+    print(f"DUTY->pin on, sim, ms: {ms(on_sim)}")
+    print(
+        f"off p50 sim {statistics.median(off_sim) / 1000:.3f} ms, wall {statistics.median(off_wall) * 1000:.2f} ms; "
+        f"on p50 sim {statistics.median(on_sim) / 1000:.2f} ms"
+    )
+    # a lower duty takes effect within one PWM tick (130 us) + frame handling
+    assert max(off_sim) < 1000
+    # a higher duty waits for the next period start at most
+    assert max(on_sim) < PWM_PERIOD_S * 1e6 + 1000
+    assert statistics.median(off_wall) < 0.05
