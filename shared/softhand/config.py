@@ -95,7 +95,7 @@ class GainProfile:
 
 @dataclass
 class ControlSection:
-    profile: str = _f("sim")
+    profile: str = _f("paper")
     approach_rate_pct_s: float = _f(20.0, 0.1, 1000.0)
     approach_start_duty_pct: float = _f(0.0, 0.0, 100.0)
     approach_max_duty_pct: float = _f(80.0, 0.0, 100.0)

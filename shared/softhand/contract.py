@@ -189,7 +189,7 @@ def unpack(data: bytes | bytearray | memoryview) -> dict:
     if not isinstance(obj, dict):
         raise ContractError(f"payload must be a msgpack map, got {type(obj).__name__}")
     v = obj.get("v")
-    if v != SCHEMA_VERSION:
+    if type(v) is not int or v != SCHEMA_VERSION:
         raise ContractError(f"schema version v={v!r} unsupported (this build speaks v={SCHEMA_VERSION})")
     return obj
 

@@ -67,6 +67,8 @@ def cobs_encode(data: bytes) -> bytes:
 
 
 def cobs_decode(data: bytes) -> bytes:
+    if 0 in data:
+        raise ProtocolError("cobs", "zero byte inside frame")
     out = bytearray()
     idx = 0
     n = len(data)

@@ -1,0 +1,358 @@
+"""board-io: the only process that talks to the board (serial) — a thin loop around BoardHardware.
+
+Threads:
+- io (here `_io_loop`): connect (HELLO handshake) with exponential back-off, then
+  read everything available, decode, publish every SENSORS frame on board/sensors
+  the moment it is decoded;
+- Zenoh's callback thread: a FingerDuty on finger/<i>/duty is validated, clamped
+  and written to the board as a DUTY frame immediately (low latency);
+- main: the safety clock: stale duties (limits.duty_stale_ms) vent their finger,
+  a DUTY frame at least every serial.keepalive_ms, board/status at 1 Hz and on
+  change. On SIGTERM/SIGINT or any exit: DUTY all zero, several times, then close.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import msgpack
+
+from softhand import protocol as p
+from softhand.bus import Node
+from softhand.contract import SCHEMA_VERSION, BoardStatus, ContractError, FingerDuty
+
+from .hardware import LINK_ERRORS, BoardHardware, LinkError, SeqUnwrapper, resolve_port
+from .state import DutyTable, LatencyStats
+
+log = logging.getLogger("board-io")
+
+SERVICE = "board-io"
+ADC_MAX_WIRE = 1023  # the contract's ADC range; a board sending more is broken
+ON_CHANGE_MIN_S = 0.05  # board/status on change: at most 20 per second
+MAX_SLEEP_S = 0.02
+
+
+def _pressure_fn():
+    """softhand.sensors.pressure_adc_to_kpa when it exists, else the same formula inline."""
+    try:
+        from softhand.sensors import pressure_adc_to_kpa  # type: ignore[attr-defined]
+
+        return lambda adc, c: float(pressure_adc_to_kpa(adc, c))
+    except Exception:  # module not written yet (or broken): P = (adc/adc_max - b) / a
+        return lambda adc, c: (adc / c.adc_max - c.b) / c.a_per_kpa
+
+
+_packb = msgpack.Packer(use_bin_type=True).pack
+
+
+def encode_sensor_frame(seq, t_ns, board_us, flex, fsr, pressure, kpa) -> bytes:
+    """The bytes of SensorFrame(...).encode(), without building the dataclass (hot path at 1 kHz)."""
+    return _packb({"v": SCHEMA_VERSION, "seq": seq, "t_ns": t_ns, "board_us": board_us, "flex_adc": list(flex),
+                   "fsr_adc": list(fsr), "pressure_adc": list(pressure), "pressure_kpa": kpa})
+
+
+class BoardIo:
+    def __init__(self, cfg, endpoint: str, port_override: str | None = None, zenoh_config: str | None = None):
+        self.cfg = cfg
+        s = cfg.serial
+        self.n = cfg.hand.n_fingers
+        self.port = resolve_port(port_override or s.port, cfg.hand.id, endpoint)
+        self.hw = BoardHardware(self.port, s.baud, self.n, cfg.rates.sensor_hz, s.hello_timeout_s)
+        self.duties = DutyTable(self.n, cfg.limits.max_duty_pct, cfg.limits.duty_stale_ms)
+        self.keepalive_ns = int(s.keepalive_ms * 1e6)
+        self.unwrap = SeqUnwrapper()
+        self.lat_sensor = LatencyStats()  # serial write - t_ns of the sensor frame the duty answers
+        self.lat_pub = LatencyStats()  # serial write - t_pub_ns (one bus hop)
+        self._p2k = _pressure_fn()
+        self._circuits = [cfg.fingers[i].pressure for i in range(1, self.n + 1)]
+
+        self.node = Node(SERVICE, cfg.hand.id, endpoint, zenoh_config, status_hz=cfg.rates.status_hz)
+        self.stop = self.node.stop
+        self.keys = self.node.keys
+        self.pub_sensors = self.node.publisher(self.keys.sensors, realtime=True)
+        self.pub_status = self.node.publisher(self.keys.board_status)
+
+        # link and counters (written by the io thread, read by the others)
+        self.link = "connecting"
+        self.last_error = ""
+        self.reconnects = 0
+        self.link_ups = 0
+        self.sensor_frames = 0
+        self.adc_out_of_range = 0
+        self.connect_failures = 0
+        self.board_status: p.Status | None = None
+        self.last_rx = time.monotonic()
+
+        self._dlock = threading.Lock()  # duty compute + write, from two threads
+        self._last_wire: tuple[int, ...] | None = None
+        self._last_write_ns = 0
+        self._applied_pct = [0.0] * self.n
+        self._closing = False
+        self._slock = threading.Lock()
+        self._dirty = True
+        self._last_status_pub = 0.0
+        self._last_change_key = None
+        self._rate_mark = (time.monotonic(), 0)
+
+        self.sub_duty = self.node.subscribe(f"{self.keys.prefix}/finger/*/duty", self._on_duty)
+        self.io_thread = threading.Thread(target=self._io_loop, name="board-io-serial", daemon=True)
+
+    # ============================================================ bus -> board
+    def _on_duty(self, sample) -> None:
+        finger = self.keys.finger_of(str(sample.key_expr))
+        msg = FingerDuty.decode(sample.payload.to_bytes())  # ContractError -> node.bad_input
+        if finger is None or msg.finger != finger:
+            raise ContractError(f"finger {msg.finger} in the payload but the key names finger {finger}")
+        self.node.count("duties_received")
+        self.duties.set(finger, 0.0 if msg.mode == "idle" else msg.duty_pct, time.monotonic_ns())
+        if self._closing:
+            return
+        if self._write_duties(force=True):
+            now = time.time_ns()
+            lat = now - msg.t_ns
+            if 0 < lat < 10_000_000_000:
+                self.lat_sensor.add(lat)
+            if msg.t_pub_ns:
+                lat = now - msg.t_pub_ns
+                if 0 <= lat < 10_000_000_000:
+                    self.lat_pub.add(lat)
+
+    def _write_duties(self, force: bool = False) -> bool:
+        """Write the applied duties if forced, changed or the keep-alive is due."""
+        if self.link != "up":
+            return False
+        with self._dlock:
+            now = time.monotonic_ns()
+            pct, wire = self.duties.wire(now)
+            if not force and wire == self._last_wire and now - self._last_write_ns < self.keepalive_ns:
+                return False
+            ok = self.hw.write_duty(wire)
+            if ok:
+                self._last_wire, self._last_write_ns, self._applied_pct = wire, now, pct
+            else:
+                self.node.count("write_errors")
+            return ok
+
+    def _vent_board(self, times: int = 3, gap_s: float = 0.01) -> None:
+        zeros = (0,) * self.n
+        for k in range(times):
+            if not self.hw.is_open:
+                return
+            with self._dlock:
+                ok = self.hw.write_duty(zeros)
+            if not ok:
+                return
+            if k + 1 < times:
+                time.sleep(gap_s)
+        self._last_wire = zeros
+
+    # ============================================================ board -> bus
+    def _set_link(self, state: str, error: str | None = None) -> None:
+        if error is not None:
+            self.last_error = error[:1000]
+        if state != self.link:
+            log.info("link %s%s", state, f" ({error})" if error else "")
+        self.link = state
+        self.node.state = state
+        self._dirty = True
+
+    def _io_loop(self) -> None:
+        s = self.cfg.serial
+        delay = s.reconnect_min_s
+        silence_s = max(1.0, 2 * s.hello_timeout_s, 5.0 / max(1, self.cfg.rates.sensor_hz))
+        while not self.stop:
+            self._set_link("connecting")
+            try:
+                self.hw.open()
+                self.unwrap.relink()
+                first = self.hw.handshake(self.stop)
+            except (LinkError, *LINK_ERRORS) as e:
+                self.hw.close()
+                if self.stop:
+                    break
+                self.connect_failures += 1
+                self._set_link("down", f"{type(e).__name__}: {e}" if not isinstance(e, LinkError) else str(e))
+                if self.stop.wait(delay):
+                    break
+                delay = min(delay * 2, s.reconnect_max_s)
+                continue
+            delay = s.reconnect_min_s
+            self.duties.vent_all()  # only duties that arrive from now on count
+            self._last_wire = None
+            if self.link_ups:
+                self.reconnects += 1
+            self.link_ups += 1
+            self.last_rx = time.monotonic()
+            info = self.hw.info
+            log.info("board %s firmware %r protocol v%d, %d fingers, %d Hz on %s", info.board_kind, info.firmware,
+                     info.protocol_version, info.n_fingers, info.sensor_rate_hz, self.port)
+            self._set_link("up", "")
+            self._write_duties(force=True)  # vented, and the board's watchdog is fed from now on
+            try:
+                self._frames(first, time.time_ns())
+                while not self.stop:
+                    msgs = self.hw.read()
+                    mono = time.monotonic()
+                    if msgs:
+                        self.last_rx = mono
+                        self._frames(msgs, time.time_ns())
+                    elif mono - self.last_rx > silence_s:
+                        raise LinkError(f"no frame from the board for {silence_s:g} s")
+            except (LinkError, *LINK_ERRORS) as e:
+                if self.stop:
+                    break
+                self._set_link("down", str(e) if isinstance(e, LinkError) else f"{type(e).__name__}: {e}")
+                self.hw.close()
+                self.duties.vent_all()
+                if self.stop.wait(delay):
+                    break
+                delay = min(delay * 2, s.reconnect_max_s)
+
+    def _frames(self, msgs, t_ns: int) -> None:
+        for seq16, msg in msgs:
+            seq = self.unwrap(seq16)
+            if isinstance(msg, p.Sensors):
+                self._publish_sensors(seq, t_ns, msg)
+            elif isinstance(msg, p.Status):
+                old = self.board_status
+                self.board_status = msg
+                if old is None or old.flags != msg.flags or old.watchdog_trips != msg.watchdog_trips:
+                    self._dirty = True
+            elif isinstance(msg, p.Hello):
+                self.hw.accept_hello(msg)  # LinkError on a board that changed its mind
+                self._dirty = True
+            else:
+                self.node.count("unexpected_frames")
+
+    def _publish_sensors(self, seq: int, t_ns: int, m: p.Sensors) -> None:
+        if max(m.flex_adc) > ADC_MAX_WIRE or max(m.fsr_adc) > ADC_MAX_WIRE or max(m.pressure_adc) > ADC_MAX_WIRE:
+            self.adc_out_of_range += 1
+            return
+        kpa = []
+        for adc, c in zip(m.pressure_adc, self._circuits):
+            v = self._p2k(adc, c)
+            kpa.append(-200.0 if v < -200.0 else 1000.0 if v > 1000.0 else v)
+        try:
+            self.pub_sensors.put(encode_sensor_frame(seq, t_ns, m.board_us, m.flex_adc, m.fsr_adc, m.pressure_adc, kpa))
+        except Exception as e:  # the bus is best effort; the serial side carries on
+            self.node.rlog(logging.WARNING, "put", f"sensor publish failed: {e}")
+            self.node.count("publish_errors")
+            return
+        self.sensor_frames += 1
+
+    # ============================================================ status
+    def board_status_msg(self) -> BoardStatus:
+        c = self.hw.decoder.counters
+        bs = self.board_status
+        info = self.hw.info
+        return BoardStatus(
+            t_ns=time.time_ns(), link=self.link, port=self.port,
+            firmware=info.firmware, board_kind=info.board_kind, protocol_version=info.protocol_version,
+            sensor_rate_hz=info.sensor_rate_hz,
+            frames_good=c.frames_good, frames_bad=c.frames_bad, bytes_dropped=c.bytes_dropped,
+            seq_gaps=self.unwrap.gaps, reconnects=self.reconnects, stale_vents=self.duties.stale_vents,
+            board_watchdog_trips=bs.watchdog_trips if bs else 0,
+            board_watchdog_vented=bs.watchdog_vented if bs else False,
+            board_rx_bad=bs.rx_bad if bs else 0,
+            bus_bad_msgs=self.node.counters.get("bad_msgs", 0),
+            duty_pct=[float(x) for x in self._applied_pct],
+            board_duty_pct=[d / 100.0 for d in bs.duty] if bs and len(bs.duty) == self.n else [0.0] * self.n,
+            last_error=self.last_error,
+        )
+
+    def _change_key(self, m: BoardStatus):
+        return (m.link, m.firmware, m.board_kind, m.sensor_rate_hz, m.frames_bad, m.seq_gaps, m.reconnects,
+                m.stale_vents, m.board_watchdog_trips, m.board_watchdog_vented, m.bus_bad_msgs, m.last_error,
+                tuple(m.duty_pct))
+
+    def publish_status(self, now: float) -> None:
+        period = 1.0 / self.cfg.rates.status_hz
+        due = now - self._last_status_pub >= period
+        if not due and now - self._last_status_pub < ON_CHANGE_MIN_S:
+            return
+        m = self.board_status_msg()
+        key = self._change_key(m)
+        if not due and not self._dirty and key == self._last_change_key:
+            return
+        self._dirty = False
+        self._last_change_key = key
+        self._last_status_pub = now
+        try:
+            self.pub_status.put(m.encode())
+        except Exception as e:
+            self.node.rlog(logging.WARNING, "status", f"board status publish failed: {e}")
+        if due:
+            self._service_status(now)
+
+    def _service_status(self, now: float) -> None:
+        t0, n0 = self._rate_mark
+        self._rate_mark = (now, self.sensor_frames)
+        c = self.hw.decoder.counters
+        with self.node._lock:
+            self.node.counters.update(
+                sensor_frames=self.sensor_frames, frames_good=c.frames_good, frames_bad=c.frames_bad,
+                bytes_dropped=c.bytes_dropped, seq_gaps=self.unwrap.gaps, seq_resets=self.unwrap.resets,
+                reconnects=self.reconnects, connect_failures=self.connect_failures,
+                stale_vents=self.duties.stale_vents, duty_clamped=self.duties.clamped,
+                adc_out_of_range=self.adc_out_of_range, duty_frames_written=self.hw.frames_written,
+                **{f"bad_{k}": v for k, v in c.by_kind.items()})
+        info = self.node.info
+        info.update(port=self.port, link=self.link, last_error=self.last_error, board_kind=self.hw.info.board_kind,
+                    firmware=self.hw.info.firmware,
+                    sensor_hz_measured=round((self.sensor_frames - n0) / max(1e-6, now - t0), 1))
+        for name, st in (("lat_sensor_to_write", self.lat_sensor), ("lat_pub_to_write", self.lat_pub)):
+            for k, v in st.percentiles().items():
+                info[f"{name}_{k}"] = v
+        self.node.publish_status(force=True)
+
+    # ============================================================ main loop
+    def run(self) -> int:
+        log.info("board-io for hand %s on %s (sensor %d Hz, stale %g ms, keep-alive %g ms)", self.cfg.hand.id,
+                 self.port, self.cfg.rates.sensor_hz, self.cfg.limits.duty_stale_ms, self.cfg.serial.keepalive_ms)
+        self.io_thread.start()
+        try:
+            while not self.stop:
+                self._write_duties()  # stale rule + keep-alive
+                self.publish_status(time.monotonic())
+                now_ns = time.monotonic_ns()
+                wake = [self._last_write_ns + self.keepalive_ns] if self.link == "up" else []
+                nxt = self.duties.next_stale_ns()
+                if nxt is not None:
+                    wake.append(nxt + 1_000_000)
+                sleep = MAX_SLEEP_S if not wake else min(MAX_SLEEP_S, max(0.0, (min(wake) - now_ns) / 1e9))
+                self.stop.wait(sleep)
+        finally:
+            self.shutdown()
+        return 0
+
+    def shutdown(self) -> None:
+        self._closing = True
+        try:
+            self.sub_duty.undeclare()
+        except Exception:
+            pass
+        self.stop.set()
+        self.duties.vent_all()
+        try:
+            self._vent_board()
+        finally:
+            self.io_thread.join(timeout=2.0)
+            self._vent_board(times=1)
+            self.hw.close()
+            self._set_link("down", "stopped")
+            try:
+                self.pub_status.put(self.board_status_msg().encode())
+            except Exception:
+                pass
+            self.node.close()
+            log.info("stopped: valves vented")
+
+
+def main(args) -> int:
+    from softhand.cli import hand_config
+
+    cfg = hand_config(args)
+    svc = BoardIo(cfg, args.endpoint, getattr(args, "port", None), getattr(args, "zenoh_config", None))
+    return svc.run()

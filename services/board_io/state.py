@@ -1,0 +1,95 @@
+"""board-io's pure policy: per-finger duty with the stale rule, and a latency histogram."""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+
+from softhand import protocol as p
+
+
+class DutyTable:
+    """Latest duty per finger and when it arrived (monotonic ns).
+
+    `wire(now)` applies the safety rules: a finger whose duty is older than
+    `stale_ns` is vented (0) and counted once per lapse (`stale_vents`); it comes
+    back as soon as a fresh duty arrives. Duties are clamped to `max_duty_pct`.
+    """
+
+    def __init__(self, n_fingers: int, max_duty_pct: float, stale_ms: float):
+        self.n = n_fingers
+        self.max_duty_pct = max_duty_pct
+        self.stale_ns = int(stale_ms * 1e6)
+        self.duty = [0.0] * n_fingers
+        self.arrived_ns: list[int | None] = [None] * n_fingers
+        self.stale = [False] * n_fingers
+        self.stale_vents = 0
+        self.clamped = 0
+        self._lock = threading.Lock()
+
+    def set(self, finger: int, duty_pct: float, now_ns: int) -> None:
+        d = duty_pct
+        if not d == d or d < 0.0:
+            d = 0.0
+        if d > self.max_duty_pct:
+            d = self.max_duty_pct
+            self.clamped += 1
+        with self._lock:
+            self.duty[finger - 1] = d
+            self.arrived_ns[finger - 1] = now_ns
+            self.stale[finger - 1] = False
+
+    def vent_all(self) -> None:
+        """Forget every duty (reconnect, shutdown): only fresh messages count again."""
+        with self._lock:
+            self.duty = [0.0] * self.n
+            self.arrived_ns = [None] * self.n
+            self.stale = [False] * self.n
+
+    def applied(self, now_ns: int) -> list[float]:
+        """Duty % per finger as it should be on the valves now (stale -> 0)."""
+        out = []
+        with self._lock:
+            for i in range(self.n):
+                t = self.arrived_ns[i]
+                if t is None:
+                    out.append(0.0)
+                elif now_ns - t > self.stale_ns:
+                    if not self.stale[i]:
+                        self.stale[i] = True
+                        self.stale_vents += 1
+                    out.append(0.0)
+                else:
+                    out.append(self.duty[i])
+        return out
+
+    def wire(self, now_ns: int) -> tuple[list[float], tuple[int, ...]]:
+        pct = self.applied(now_ns)
+        return pct, tuple(p.duty_pct_to_wire(d) for d in pct)
+
+    def next_stale_ns(self) -> int | None:
+        """Monotonic time when the next fresh finger goes stale (None: none is fresh)."""
+        with self._lock:
+            ts = [t + self.stale_ns for t, s in zip(self.arrived_ns, self.stale) if t is not None and not s]
+        return min(ts) if ts else None
+
+
+class LatencyStats:
+    """Rolling window of latencies (ns) -> p50/p99 in microseconds."""
+
+    def __init__(self, maxlen: int = 4096):
+        self.samples: deque[int] = deque(maxlen=maxlen)
+        self.total = 0
+
+    def add(self, ns: int) -> None:
+        self.samples.append(ns)
+        self.total += 1
+
+    def percentiles(self) -> dict[str, float]:
+        s = sorted(self.samples)
+        if not s:
+            return {}
+        def q(x):
+            return s[min(len(s) - 1, int(x * len(s)))] / 1000.0
+        return {"p50_us": round(q(0.50), 1), "p99_us": round(q(0.99), 1), "max_us": round(s[-1] / 1000.0, 1),
+                "n": len(s)}

@@ -1,0 +1,98 @@
+"""board-io's pure parts: duty table, seq unwrapping, latency stats, the hardware class on loop://."""
+
+from __future__ import annotations
+
+import pytest
+
+from softhand import protocol as p
+from softhand.contract import SensorFrame
+from softhand_services.board_io.hardware import BoardHardware, LinkError, SeqUnwrapper
+from softhand_services.board_io.main import encode_sensor_frame
+from softhand_services.board_io.state import DutyTable, LatencyStats
+
+MS = 1_000_000
+
+
+def test_fast_sensor_encoding_is_the_contracts():
+    args = (2**40, 1_700_000_000_000_000_000, 2**32 - 1, (1, 2, 3), (0, 512, 1023), (7, 8, 9), [-4.4, 0.0, 106.7])
+    fast = encode_sensor_frame(*args)
+    ref = SensorFrame(*args[:3], *[list(x) for x in args[3:6]], args[6])
+    assert fast == ref.encode()
+    assert SensorFrame.decode(fast) == ref
+
+
+def test_duty_table_stale_clamp_and_recover():
+    t = DutyTable(3, max_duty_pct=85.0, stale_ms=200.0)
+    assert t.wire(0) == ([0.0, 0.0, 0.0], (0, 0, 0))  # nothing received: vented, not counted
+    t.set(1, 50.0, 0)
+    t.set(3, 99.0, 0)
+    t.set(2, float("nan"), 0)
+    assert t.wire(100 * MS) == ([50.0, 0.0, 85.0], (5000, 0, 8500))
+    assert t.clamped == 1
+    assert t.next_stale_ns() == 200 * MS
+    assert t.wire(201 * MS)[1] == (0, 0, 0)
+    assert t.stale_vents == 3  # each lapse once
+    assert t.wire(300 * MS)[1] == (0, 0, 0) and t.stale_vents == 3
+    assert t.next_stale_ns() is None
+    t.set(1, 20.0, 310 * MS)
+    assert t.wire(320 * MS)[1] == (2000, 0, 0)
+    t.vent_all()
+    assert t.wire(321 * MS)[1] == (0, 0, 0)
+
+
+def test_seq_unwrapper():
+    u = SeqUnwrapper()
+    assert [u(s) for s in (65533, 65534, 65535, 0, 1)] == [65533, 65534, 65535, 65536, 65537]
+    assert u.gaps == 0
+    assert u(5) == 65541 and u.gaps == 3
+    assert u(2) == 65542 and u.resets == 1  # backwards: a board reset, not 65533 lost frames
+    u.relink()
+    assert u(40000) == 65543 and u.gaps == 3  # after a reconnect: continue at +1
+
+
+def test_latency_stats():
+    s = LatencyStats(maxlen=100)
+    assert s.percentiles() == {}
+    for i in range(1, 201):
+        s.add(i * 1000)
+    q = s.percentiles()
+    assert q["n"] == 100 and q["p50_us"] == 151.0 and q["p99_us"] == 200.0 and s.total == 200
+
+
+def _board_answers(hw: BoardHardware, hello: p.Hello):
+    """loop:// echoes what we write: pretend the board answered by writing its frames too."""
+    hw.write_raw(p.encode_frame(hello, 0))
+
+
+def test_hardware_on_loop_url():
+    hw = BoardHardware("loop://", 115200, 3, 60, hello_timeout_s=0.2)
+    hw.open()
+    _board_answers(hw, p.Hello(1, 3, 60, p.BOARD_FCB, "fw"))
+    first = hw.handshake()
+    assert isinstance(first[0][1], p.Hello) and hw.info.board_kind == "fcb" and hw.info.firmware == "fw"
+    assert hw.write_duty((1, 2, 3))
+    got = []
+    for _ in range(5):
+        got += hw.read()
+    assert (p.Duty((1, 2, 3))) in [m for _, m in got]
+    hw.close()
+    assert not hw.write_duty((0, 0, 0))
+
+
+@pytest.mark.parametrize("hello,match", [(p.Hello(2, 3, 60, 0, "x"), "protocol v2"),
+                                         (p.Hello(1, 2, 60, 0, "x"), "2 fingers")])
+def test_hardware_refuses_wrong_board(hello, match):
+    hw = BoardHardware("loop://", 115200, 3, 60, hello_timeout_s=0.1)
+    hw.open()
+    _board_answers(hw, hello)
+    with pytest.raises(LinkError, match=match):
+        hw.handshake()
+    hw.close()
+
+
+def test_hardware_no_hello():
+    hw = BoardHardware("loop://", 115200, 3, 60, hello_timeout_s=0.05)
+    hw.open()
+    with pytest.raises(LinkError, match="no HELLO"):
+        hw.handshake()
+    hw.close()
