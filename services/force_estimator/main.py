@@ -1,0 +1,172 @@
+"""force-estimator: board/sensors -> finger/<i>/state, F_c = F_m - F_i(bend).
+
+`softhand run force-estimator`. Every sensor frame is decoded once and turned
+into one FingerState per finger (core.Estimator), published on finger/<i>/state
+with the frame's seq and t_ns, on REAL_TIME express publishers declared once.
+The work runs in the subscriber callback (no queue, no extra hop): about
+tens of microseconds per frame, far below a 1 kHz period.
+
+Models: config.calibration_path(i) (default <calibration_dir>/finger<i>.json),
+loaded at start and polled every 0.5 s by the main thread; a new file is used
+from the next frame on, a bad one is reported and the previous model kept.
+`calibration/<i>` answers a query with CalibrationModel.encode() of the model
+in use, or, when the finger has no model, with an error reply (reply.err)
+whose payload is a UTF-8 text saying so.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from softhand.bus import Node
+from softhand.contract import FINGERS, SensorFrame
+
+from .core import Estimator
+from .models import ModelWatcher
+
+log = logging.getLogger("force-estimator")
+
+MODEL_POLL_S = 0.5
+NO_MODEL_WARN_S = 60.0
+
+
+class ForceEstimatorService:
+    def __init__(self, cfg, node: Node, estimator: Estimator | None = None):
+        self.cfg = cfg
+        self.node = node
+        self.est = estimator or Estimator(cfg)
+        self.keys = node.keys
+        self.paths = {i: cfg.calibration_path(i) for i in FINGERS}
+        self.watcher = ModelWatcher(self.paths, self.est.set_model)
+        self._no_model_warned: dict[int, float] = {}
+        self._t_sum_ns = 0
+        self._t_max_ns = 0
+        self._t_n = 0
+        self._cpu_sum_ns = 0
+        self.pubs = {}
+        self.queryables = []
+        self.sub = None
+
+    # --------------------------------------------------------------- hot path
+    def on_frame(self, sample) -> None:
+        t0 = time.perf_counter_ns()
+        c0 = time.thread_time_ns()
+        frame = SensorFrame.decode(sample.payload.to_bytes())  # ContractError -> node.bad_input
+        pubs = self.pubs
+        for st in self.est.step(frame):
+            pubs[st.finger].put(st.encode())
+        dt = time.perf_counter_ns() - t0
+        self._cpu_sum_ns += time.thread_time_ns() - c0
+        self._t_sum_ns += dt
+        self._t_n += 1
+        if dt > self._t_max_ns:
+            self._t_max_ns = dt
+        self.node.count("frames")
+
+    # -------------------------------------------------------------- queryable
+    def _queryable(self, finger: int):
+        key = self.keys.calibration(finger)
+
+        def handle(query):
+            try:
+                model = self.est.model(finger)
+                if model is None:
+                    query.reply_err(f"finger {finger} has no internal-force model "
+                                    f"({self.paths[finger]}: {self.watcher.slots[finger].file_state}); F_i = 0")
+                else:
+                    query.reply(key, model.encode())
+                self.node.count("calibration_queries")
+            except Exception:
+                self.node.count("callback_errors")
+                log.exception("calibration query on %s failed", key)
+
+        return key, handle
+
+    # ---------------------------------------------------------------- startup
+    def start(self) -> None:
+        self.watcher.poll()  # models before the first frame
+        for i in FINGERS:
+            self.pubs[i] = self.node.publisher(self.keys.state(i), realtime=True)
+        for i in FINGERS:
+            key, handle = self._queryable(i)
+            self.queryables.append(self.node.session.declare_queryable(key, handle))
+        self.sub = self.node.subscribe(self.keys.sensors, self.on_frame)
+        self.node.state = "running"
+        self.node.info["filter"] = self.est.filter_description
+        self.node.info["filter_delay_ms"] = round(self.est.filter_delay_s * 1e3, 3)
+        self.node.info["calibration_dir"] = str(self.paths[FINGERS[0]].parent)[:1024]
+        self.update_status_info()
+        log.info("estimating contact force for fingers %s; filter %s; models from %s",
+                 ",".join(map(str, FINGERS)), self.est.filter_description, self.paths[FINGERS[0]].parent)
+
+    # -------------------------------------------------------------- slow path
+    def update_status_info(self) -> None:
+        node = self.node
+        for i, slot in self.watcher.slots.items():
+            m = self.est.model(i)
+            node.info[f"finger{i}_model"] = "none" if m is None else f"degree {m.degree}"
+            node.info[f"finger{i}_model_file"] = f"{slot.file_state}: {slot.path}"[:1024]
+            node.info[f"finger{i}_model_error"] = slot.error[:1024]
+            node.info[f"finger{i}_model_r2"] = float(m.r2) if m is not None else -1.0
+            node.counters[f"finger{i}_model_degree"] = -1 if m is None else m.degree
+        node.counters["model_loads"] = sum(s.loads for s in self.watcher.slots.values())
+        node.counters["model_errors"] = sum(s.errors for s in self.watcher.slots.values())
+        node.counters["irregular_dt"] = self.est.clock.irregular
+        n = self._t_n
+        if n:
+            node.info["step_us_avg"] = round(self._t_sum_ns / n / 1e3, 2)
+            node.info["step_us_max"] = round(self._t_max_ns / 1e3, 2)
+            node.info["step_cpu_us_avg"] = round(self._cpu_sum_ns / n / 1e3, 2)
+            self._t_sum_ns = self._t_max_ns = self._t_n = self._cpu_sum_ns = 0
+
+    def warn_missing_models(self, now: float) -> None:
+        for i in FINGERS:
+            if self.est.model(i) is not None:
+                self._no_model_warned.pop(i, None)
+                continue
+            last = self._no_model_warned.get(i)
+            if last is None or now - last >= NO_MODEL_WARN_S:
+                self._no_model_warned[i] = now
+                log.warning("finger %d has NO internal-force model (%s): running with F_i = 0, so the contact "
+                            "force is the raw FSR force; run `softhand calibrate`", i, self.paths[i])
+
+    def run(self) -> int:
+        self.start()
+        next_poll = time.monotonic() + MODEL_POLL_S
+        period = min(0.1, 1.0 / max(self.cfg.rates.status_hz, 0.1))
+        while True:
+            now = time.monotonic()
+            if now >= next_poll:
+                next_poll = now + MODEL_POLL_S
+                self.watcher.poll()
+            self.warn_missing_models(now)
+            if self.node.status_due(now):
+                self.update_status_info()
+                self.node.publish_status()
+            if self.node.stop.wait(period):
+                break
+        return 0
+
+    def close(self) -> None:
+        for obj in [self.sub, *self.queryables]:
+            try:
+                if obj is not None:
+                    obj.undeclare()
+            except Exception:
+                pass
+
+
+def main(args) -> int:
+    from softhand.cli import hand_config
+
+    cfg = hand_config(args)
+    est = Estimator(cfg)  # builds the ADC tables before touching the bus
+    node = Node("force-estimator", cfg.hand.id, args.endpoint, getattr(args, "zenoh_config", None),
+                status_hz=cfg.rates.status_hz)
+    svc = ForceEstimatorService(cfg, node, est)
+    try:
+        return svc.run()
+    finally:
+        svc.close()
+        node.close()
