@@ -1,0 +1,170 @@
+"""Scene files (deploy/scenes/*.toml): finger models, the object catalogue, the arm.
+
+Loaded into typed dataclasses and validated like the hand config: an unknown
+key, a wrong type or an out-of-range value raises `softhand.config.ConfigError`
+naming the file, the dotted key, the value and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from softhand.config import ConfigError, _f, load_section
+from softhand.contract import N_FINGERS, OBJECTS
+
+SCENES_DIR = Path(__file__).resolve().parents[2] / "deploy" / "scenes"
+DEFAULT_SCENE = SCENES_DIR / "default.toml"
+
+
+@dataclass
+class FingerModel:
+    """One hand-made finger: pneumatics, bending, stiffness, geometry, FSR internal force."""
+
+    # pneumatics: P_cmd = duty * p_supply_kpa, chamber follows through a first-order lag
+    p_supply_kpa: float = _f(130.0, 1.0, 1000.0)
+    tau_fill_s: float = _f(0.10, 0.001, 10.0)
+    tau_vent_s: float = _f(0.10, 0.001, 10.0)
+    ripple_kpa: float = _f(1.5, 0.0, 100.0)  # chamber ripple amplitude at 50 % duty (scales with 4d(1-d))
+    pwm_hz: float = _f(30.0, 0.1, 1000.0)
+    ripple_bend_gain: float = _f(0.3, 0.0, 2.0)  # share of the quasi-static bend response the ripple reaches
+    # free-space bend theta_free(P) = theta_max * (1 - exp(-P / p0)), lagged by tau_bend
+    theta_max_deg: float = _f(130.0, 1.0, 300.0)
+    p0_kpa: float = _f(65.0, 1.0, 1000.0)
+    tau_bend_s: float = _f(0.05, 0.001, 10.0)
+    k_f_n_per_deg: float = _f(0.1, 1e-4, 100.0)
+    # geometry: contact-point deflection d(theta) = length * (1 - cos theta) / theta (constant curvature)
+    length_mm: float = _f(90.0, 10.0, 500.0)
+    # FSR internal force F_i = sum_k c_k * (bend / internal_ref_deg)^k, k = 1..4
+    internal_force_n: list = _f([0.8, -2.4, 3.2, -1.1])
+    internal_ref_deg: float = _f(80.0, 1.0, 360.0)
+    scatter_pct: float = _f(3.0, 0.0, 50.0)  # repetition-to-repetition gain scatter of F_i (1 sigma)
+    scatter_rho: float = _f(0.5, 0.0, 0.99)  # correlation of that gain from one repetition to the next
+    noise_n: float = _f(0.012, 0.0, 10.0)  # FSR noise (1 sigma) once loaded above noise_ramp_n
+    noise_ramp_n: float = _f(0.2, 1e-3, 10.0)  # below this force the noise shrinks in proportion
+    flex_noise_counts: float = _f(0.15, 0.0, 50.0)
+    # part-to-part deviations of the real parts from the hand config's circuit constants
+    fsr_r_scale: float = _f(1.0, 0.1, 10.0)
+    flex_r_scale: float = _f(1.0, 0.1, 10.0)
+
+
+@dataclass
+class ObjectModel:
+    """One object of the catalogue (a kind from the bus contract)."""
+
+    stiffness_n_per_mm: float = _f(50.0, 1e-5, 1e7)
+    hardening_n_per_mm2: float = _f(0.0, 0.0, 1e7)  # F = k x + h x^2 (x = indentation, mm)
+    stiffness_jitter_pct: float = _f(0.0, 0.0, 50.0)  # per trial, 1 sigma
+    mass_kg: float = _f(0.05, 1e-4, 100.0)
+    friction: float = _f(0.5, 0.0, 5.0)
+    distance_mm: list = _f([40.0, 40.0, 40.0])
+    # elastic-plastic (cups): deformed once max(F3, F1 + F2) exceeds a yield force drawn per trial
+    yield_mean_n: float = _f(0.0, 0.0, 1e4)  # 0: never deforms
+    yield_sd_n: float = _f(0.0, 0.0, 1e4)
+    yield_min_n: float = _f(0.05, 0.0, 1e4)  # draws are clipped to at least this
+    deformed_stiffness_factor: float = _f(0.4, 0.01, 1.0)
+    dent_mm: float = _f(2.0, 0.0, 100.0)
+    # brittle (eggshell): broken once the squeeze exceeds a force drawn uniformly per trial
+    break_min_n: float = _f(0.0, 0.0, 1e5)  # 0: never breaks
+    break_max_n: float = _f(0.0, 0.0, 1e5)
+
+
+@dataclass
+class ArmModel:
+    """The arm that lifts and shakes (sim/action lift-shake)."""
+
+    g_m_s2: float = _f(9.81, 0.0, 100.0)
+    lift_s: float = _f(1.0, 0.01, 60.0)  # minimum-jerk lift of height_m in this time
+    shake_peak_mean_m_s2: float = _f(13.0, 0.0, 1000.0)
+    shake_peak_sd_m_s2: float = _f(6.0, 0.0, 1000.0)
+    shake_pulse_min_s: float = _f(0.08, 0.005, 10.0)
+    shake_pulse_max_s: float = _f(0.20, 0.005, 10.0)
+    slip_drop_mm: float = _f(5.0, 0.01, 1000.0)
+
+
+@dataclass
+class SimModel:
+    """Loop-level settings."""
+
+    catchup_max_ms: float = _f(200.0, 1.0, 10000.0)
+    default_object: str = _f("none", choices=OBJECTS)
+
+
+@dataclass
+class Scene:
+    fingers: dict = field(default_factory=dict)  # int -> FingerModel
+    objects: dict = field(default_factory=dict)  # str -> ObjectModel
+    arm: ArmModel = field(default_factory=ArmModel)
+    sim: SimModel = field(default_factory=SimModel)
+    source: str = ""
+
+    def object(self, kind: str) -> ObjectModel:
+        try:
+            return self.objects[kind]
+        except KeyError:
+            raise ValueError(f"scene {self.source or '<dict>'} has no object {kind!r} "
+                             f"(has: {', '.join(sorted(self.objects)) or 'none'})") from None
+
+
+def _numbers(file, key, value, length, lo, hi) -> list[float]:
+    ok = isinstance(value, list) and len(value) == length and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and lo <= v <= hi for v in value)
+    if not ok:
+        raise ConfigError(file, key, value, f"a list of {length} finite numbers in [{lo}, {hi}]")
+    return [float(v) for v in value]
+
+
+def scene_from_dict(data: dict, path: str | os.PathLike = "<dict>") -> Scene:
+    if not isinstance(data, dict):
+        raise ConfigError(path, "", data, "a TOML document")
+    scene = load_section(Scene, data, path, "")
+    scene.source = str(Path(path).resolve()) if path != "<dict>" else ""
+    raw_f = data.get("fingers", {})
+    if not isinstance(raw_f, dict):
+        raise ConfigError(path, "fingers", raw_f, f"tables [fingers.1] .. [fingers.{N_FINGERS}]")
+    fingers = {}
+    for k, v in raw_f.items():
+        if not (isinstance(k, str) and k.isdigit() and 1 <= int(k) <= N_FINGERS):
+            raise ConfigError(path, f"fingers.{k}", v, f"finger numbers 1..{N_FINGERS}")
+        fm = load_section(FingerModel, v, path, f"fingers.{k}")
+        fm.internal_force_n = _numbers(path, f"fingers.{k}.internal_force_n", fm.internal_force_n, 4, -1e3, 1e3)
+        fingers[int(k)] = fm
+    for i in range(1, N_FINGERS + 1):
+        fingers.setdefault(i, FingerModel())
+    scene.fingers = dict(sorted(fingers.items()))
+    raw_o = data.get("objects", {})
+    if not isinstance(raw_o, dict):
+        raise ConfigError(path, "objects", raw_o, "tables [objects.KIND]")
+    objects = {}
+    for k, v in raw_o.items():
+        if k not in OBJECTS or k == "none":
+            raise ConfigError(path, f"objects.{k}", v,
+                              f"an object kind of the bus contract ({', '.join(o for o in OBJECTS if o != 'none')})")
+        om = load_section(ObjectModel, v, path, f"objects.{k}")
+        om.distance_mm = _numbers(path, f"objects.{k}.distance_mm", om.distance_mm, N_FINGERS, 0.0, 500.0)
+        if om.break_max_n < om.break_min_n:
+            raise ConfigError(path, f"objects.{k}.break_max_n", om.break_max_n, f">= break_min_n ({om.break_min_n})")
+        objects[k] = om
+    scene.objects = objects
+    if scene.arm.shake_pulse_max_s < scene.arm.shake_pulse_min_s:
+        raise ConfigError(path, "arm.shake_pulse_max_s", scene.arm.shake_pulse_max_s,
+                          f">= arm.shake_pulse_min_s ({scene.arm.shake_pulse_min_s})")
+    if scene.sim.default_object != "none" and scene.sim.default_object not in objects:
+        raise ConfigError(path, "sim.default_object", scene.sim.default_object, "none or an object defined in [objects]")
+    return scene
+
+
+def load_scene(path: str | os.PathLike | None = None) -> Scene:
+    path = Path(path or DEFAULT_SCENE)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ConfigError(path, "", None, f"a readable scene file ({e.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(path, "", None, f"valid TOML ({e})") from None
+    return scene_from_dict(data, path)
