@@ -141,8 +141,6 @@ def test_cross_field_checks(tmp_path, text, key):
     assert e.expected
 
 
-@pytest.mark.xfail(strict=True, reason="config.py: ControlSection.profile defaults to 'sim' but only 'paper' is"
-                                        " built in, so a hand file without [control.profiles.sim] fails to load")
 def test_minimal_file_needs_no_profile_table(tmp_path):
     load_hand(_write(tmp_path, "[hand]\nid = 'lab2'\n"))
 

@@ -179,8 +179,6 @@ def test_wrong_schema_version(v):
         c.FingerDuty.decode(msgpack.packb(d))
 
 
-@pytest.mark.xfail(strict=True, reason="contract.unpack compares v with ==, so 1.0 and True pass as v=1 (fix in contract.py:"
-                                        " require type(v) is int)")
 @pytest.mark.parametrize("v", [1.0, True])
 def test_schema_version_must_be_an_int(v):
     d = _dict(c.FingerDuty)
