@@ -96,6 +96,11 @@ class GainProfile:
 @dataclass
 class ControlSection:
     profile: str = _f("paper")
+    # state: step on every new finger state (lowest latency; the deadline loop is the watchdog);
+    # tick: step on the control_hz clock with the newest state (RingChannel); tick-cb: same, callback-fed
+    drive: str = _f("state", choices=("state", "tick", "tick-cb"))
+    # bumpless: the first force output equals the current duty; paper: duty_at_switch + Kp e_n + Ki T sum e
+    transfer: str = _f("bumpless", choices=("bumpless", "paper"))
     approach_rate_pct_s: float = _f(20.0, 0.1, 1000.0)
     approach_start_duty_pct: float = _f(0.0, 0.0, 100.0)
     approach_max_duty_pct: float = _f(80.0, 0.0, 100.0)

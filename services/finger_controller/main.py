@@ -1,0 +1,242 @@
+"""finger-controller: one process per finger, `softhand run finger-controller --finger N`.
+
+State-driven by default: every new finger/<N>/state is stepped at once in the Zenoh
+callback (the sensor rate sets the pace; no wait for a tick), and a deadline loop at
+rates.control_hz is the watchdog: it vents on stale state, keeps the duty flowing
+to board-io when no state arrives, and publishes the status. `drive = "tick"`
+(control.drive in the hand config; the env SOFTHAND_CONTROL_DRIVE overrides it for benchmarks)
+is the classic alternative: the deadline loop takes the newest state from a
+RingChannel(1) and steps on every tick. docs/control.md compares the two.
+
+The law and the safety rules are pure code in softhand.control; this module is
+the bus around them.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from collections import deque
+
+from softhand.bus import Node
+from softhand.contract import ContractError, FingerCmd, FingerControl, FingerDuty, FingerState
+from softhand.control import FingerLogic, StepOut
+
+from .loop import DeadlineLoop, percentile
+
+log = logging.getLogger("finger-controller")
+
+DRIVES = ("state", "tick", "tick-cb")  # tick: RingChannel(1) input; tick-cb: a callback keeps the newest
+KEEPALIVE_S = 0.05  # republish the held duty at least this often (board-io vents after 200 ms)
+SHUTDOWN_VENTS = 3
+
+
+def _clip(x: float, lim: float = 1e6) -> float:
+    return min(max(x, -lim), lim)
+
+
+def _setting(cfg, name: str, default: str) -> str:
+    """control.<name> from the hand config if the schema has it, else env SOFTHAND_CONTROL_<NAME>."""
+    return os.environ.get(f"SOFTHAND_CONTROL_{name.upper()}") or getattr(cfg.control, name, None) or default
+
+
+class FingerController:
+    def __init__(self, node: Node, cfg, finger: int, drive: str = "state", transfer: str = "bumpless"):
+        if drive not in DRIVES:
+            raise ValueError(f"drive {drive!r} is not one of {DRIVES}")
+        self.node, self.cfg, self.finger, self.drive = node, cfg, finger, drive
+        k = node.keys
+        self.logic = FingerLogic(cfg.limits, cfg.control, cfg.gains(), 1.0 / cfg.rates.sensor_hz, transfer)
+        self.lock = threading.Lock()
+        self.closing = False
+        self.steps = 0
+        self.last_pub = -1e9
+        self.last_step = -1e9
+        self.latency_ms: deque[float] = deque(maxlen=2048)  # sensor frame t_ns -> duty t_pub_ns
+        self.pub_duty = node.publisher(k.duty(finger), realtime=True)
+        self.pub_control = node.publisher(k.control(finger))
+        self.sub_cmd = node.subscribe(k.cmd(finger), self._on_cmd)
+        self._newest: FingerState | None = None  # tick-cb: the newest decoded state, not yet stepped
+        if drive == "state":
+            self.sub_state = node.subscribe(k.state(finger), self._on_state)
+        elif drive == "tick-cb":
+            self.sub_state = node.subscribe(k.state(finger), self._on_state_store)
+        else:
+            self.sub_state = node.subscribe(k.state(finger), ring=1)
+        self.loop = DeadlineLoop(cfg.rates.control_hz)
+        node.info.update({"finger": finger, "drive": drive, "transfer": transfer,
+                          "control_hz": cfg.rates.control_hz, "kp": self.logic.pi.kp, "ki": self.logic.pi.ki})
+
+    # ------------------------------------------------------------ inputs
+    def _decode_state(self, payload) -> FingerState:
+        st = FingerState.decode(payload)
+        if st.finger != self.finger:
+            raise ContractError(f"finger {st.finger} state on finger {self.finger}'s key")
+        return st
+
+    def _on_state(self, sample) -> None:
+        st = self._decode_state(sample.payload.to_bytes())  # ContractError -> node.bad_input
+        with self.lock:
+            if self.closing:
+                return
+            now = time.monotonic()
+            self._publish(self.logic.step(now, st), now)
+
+    def _on_state_store(self, sample) -> None:
+        st = self._decode_state(sample.payload.to_bytes())
+        with self.lock:
+            self._newest = st
+
+    def _on_cmd(self, sample) -> None:
+        cmd = FingerCmd.decode(sample.payload.to_bytes())  # ContractError -> node.bad_input
+        with self.lock:
+            if self.closing:
+                return
+            now = time.monotonic()
+            res = self.logic.command(cmd, now)
+            if not res.accepted:
+                self.node.rlog(logging.WARNING, "rejected", f"rejected {cmd.mode} from {cmd.source or '?'}: {res.reason}")
+            else:
+                log.info("command %s target=%s duty=%s from %s", cmd.mode, cmd.target_n, cmd.duty_pct, cmd.source or "?")
+            # apply it now (and report the verdict on control) instead of at the next state
+            self._publish(self.logic.step(now, None), now)
+
+    # ------------------------------------------------------------ outputs
+    def _publish(self, out: StepOut, now: float, force: bool = True) -> None:
+        """Publish duty + control for one step (caller holds the lock)."""
+        self.steps += 1
+        self.last_step = now
+        t_pub = time.time_ns()
+        self.pub_duty.put(FingerDuty(self.finger, out.seq, out.t_ns, out.duty_pct, out.mode, t_pub).encode())
+        lg = self.logic
+        self.pub_control.put(FingerControl(
+            self.finger, out.seq, out.t_ns, out.mode, out.target_n, min(out.force_contact_n, 1000.0),
+            _clip(out.error_n, 1000.0), _clip(out.p_term), _clip(out.i_term), out.duty_pct, out.saturated,
+            out.contact, out.fault, out.event[:1024], lg.counters["cmds_accepted"], lg.counters["cmds_rejected"],
+            self.node.counters.get("bad_msgs", 0), lg.counters["stale_vents"]).encode())
+        self.last_pub = now
+        if out.fresh and out.t_ns:
+            self.latency_ms.append((t_pub - out.t_ns) * 1e-6)
+        if out.event:
+            log.info("%s", out.event)
+
+    def _tick(self, now: float) -> None:
+        with self.lock:
+            if self.closing:
+                return
+            st = None
+            if self.drive == "tick":
+                sample = self.sub_state.try_recv()
+                if sample is not None:
+                    try:
+                        st = self._decode_state(sample.payload.to_bytes())
+                    except ContractError as e:
+                        self.node.bad_input(str(sample.key_expr), e)
+            elif self.drive == "tick-cb":
+                st, self._newest = self._newest, None
+            elif now - self.last_step < self.loop.period * 1.5 and not self._stale_due(now):
+                return  # states are flowing: they drive the steps
+            before = (self.logic.duty_pct, self.logic.mode, self.logic.fault)
+            out = self.logic.step(now, st)
+            changed = (out.duty_pct, out.mode, out.fault) != before or out.event
+            if st is not None or changed or now - self.last_pub >= KEEPALIVE_S:
+                self._publish(out, now)
+
+    def _stale_due(self, now: float) -> bool:
+        lg = self.logic
+        return not lg.stale and (now - lg.last_rx) * 1000.0 > lg.limits.state_stale_ms
+
+    def _stale_at(self) -> float:
+        """When the newest state goes stale (monotonic s); -inf when it already is."""
+        lg = self.logic
+        return -float("inf") if lg.stale else lg.last_rx + lg.limits.state_stale_ms / 1000.0
+
+    def _status(self) -> None:
+        lg = self.logic
+        j = self.loop.jitter()
+        with self.node._lock:
+            self.node.counters.update({
+                "steps": self.steps, "deadline_misses": self.loop.misses, "ticks": self.loop.ticks,
+                "cmds_accepted": lg.counters["cmds_accepted"], "cmds_rejected": lg.counters["cmds_rejected"],
+                "stale_vents": lg.counters["stale_vents"], "faults": lg.counters["faults"],
+                "hard_limit_trips": lg.counters["hard_limit_trips"]})
+        lat = list(self.latency_ms)
+        self.node.info.update({
+            "mode": lg.mode, "target_n": lg.target_n, "duty_pct": lg.duty_pct, "fault": lg.fault,
+            "kp": lg.pi.kp, "ki": lg.pi.ki,
+            "jitter_p99_ms": round(j["period_jitter_p99_ms"], 4) if j["ticks"] > 2 else -1.0,
+            "lateness_p99_ms": round(j["lateness_p99_ms"], 4) if j["ticks"] > 2 else -1.0,
+            "latency_p50_ms": round(percentile(lat, 50), 4) if lat else -1.0,
+            "latency_p99_ms": round(percentile(lat, 99), 4) if lat else -1.0})
+        self.node.state = "fault" if lg.fault else "running"
+        self.node.publish_status(force=True)
+
+    # ------------------------------------------------------------ lifetime
+    def run(self) -> None:
+        self.node.state = "running"
+        stop = self.node.stop
+        while not stop:
+            # the stale-state vent does not wait for the next tick: wake exactly when the
+            # newest state turns stale if that comes first (vent at ~100 ms, not up to 100 ms + 1 period)
+            now = time.monotonic()
+            stale_at = self._stale_at() + 0.0002
+            if now < stale_at < self.loop.next:
+                time.sleep(stale_at - now)
+                if self._stale_due(time.monotonic()):
+                    self._tick(time.monotonic())
+                continue
+            now = self.loop.wait()
+            self._tick(now)
+            if self.node.status_due(now):
+                self._status()
+
+    def shutdown(self) -> None:
+        """Vent: publish duty 0 (mode idle) a few times, then stop listening."""
+        with self.lock:
+            self.closing = True
+            self.logic.vent("shutdown: vent")
+            for _ in range(SHUTDOWN_VENTS):
+                out = self.logic.step(time.monotonic(), None)
+                out.mode, out.duty_pct = "idle", 0.0
+                try:
+                    self._publish(out, time.monotonic())
+                except Exception as e:  # the session may already be gone
+                    log.warning("vent publish failed: %s", e)
+                    break
+                time.sleep(0.002)
+        for sub in (self.sub_state, self.sub_cmd):
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
+        try:
+            self._status()
+        except Exception:
+            pass
+
+
+def main(args) -> int:
+    from softhand.cli import hand_config
+
+    cfg = hand_config(args)
+    finger = getattr(args, "finger", None)
+    if finger not in range(1, cfg.hand.n_fingers + 1):
+        log.error("--finger 1..%d is required", cfg.hand.n_fingers)
+        return 2
+    drive = _setting(cfg, "drive", "state")
+    transfer = _setting(cfg, "transfer", "bumpless")
+    node = Node(f"finger-controller-{finger}", cfg.hand.id, args.endpoint, args.zenoh_config, cfg.rates.status_hz)
+    ctl = None
+    try:
+        ctl = FingerController(node, cfg, finger, drive, transfer)
+        log.info("finger %d: drive=%s transfer=%s control_hz=%g gains kp=%g ki=%g (profile %s)", finger, drive,
+                 transfer, cfg.rates.control_hz, ctl.logic.pi.kp, ctl.logic.pi.ki, cfg.control.profile)
+        ctl.run()
+    finally:
+        if ctl is not None:
+            ctl.shutdown()
+        node.close()
+        log.info("stopped")
+    return 0

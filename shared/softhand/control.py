@@ -1,0 +1,365 @@
+"""The control law and the per-finger mode machine: pure code, no bus, no clock.
+
+Units (everywhere in this module):
+  e       force error target - measured contact force, in N
+  kp      duty-% per N
+  ki      duty-% per (N * s)
+  dt / T  sampling period, in s
+  duty    valve PWM duty cycle, in % (0..100)
+
+The law is the paper's discrete PI (eq. 5, section V) in positional form, added to
+the duty the valve had when force control started (section VI-C: "the output ...
+added to the current duty cycle"):
+
+    duty_n = clamp(offset + Kp * e_n + Ki * sum_k(e_k * T_k), 0, max_duty)
+
+`offset` is set once, when force control starts (bumpless transfer, see
+`PI.start`); T_k is the measured interval between the samples the law used (the
+paper's fixed T = 1/60 s when the sensor runs at 60 Hz).
+
+Anti-windup is conditional integration: a sample is not integrated when the
+output is saturated and the error pushes further into that saturation.
+Gain changes at run time keep the output continuous: the integral is rescaled
+and the proportional difference folded into it (`PI.set_gains`).
+
+`FingerLogic` is the mode machine of one finger (idle, duty, approach, force,
+reset), command validation against the hand limits, and the controller's safety
+rules (DESIGN.md section 4). It takes a time `now` (monotonic seconds) on every call,
+so tests drive it with a fake clock. docs/control.md describes the design.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .config import ControlSection, GainProfile, LimitsSection
+from .contract import FingerCmd, FingerState
+
+TRANSFERS = ("bumpless", "paper")
+FAULT_STALE = "stale-state"
+FAULT_HARD_LIMIT = "hard-limit"
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+# ----------------------------------------------------------------- PI law
+
+
+@dataclass
+class PIOut:
+    duty_pct: float  # clamped output
+    error_n: float
+    p_term: float  # Kp * e_n, duty-%
+    i_term: float  # offset + Ki * sum(e*T), duty-%: duty = clamp(p_term + i_term)
+    saturated: bool  # the unclamped output was outside [0, max_duty]
+    integrated: bool  # False when conditional integration held the integral
+
+
+@dataclass
+class PI:
+    """Positional discrete PI with an offset, clamp and conditional integration."""
+
+    kp: float  # duty-% per N
+    ki: float  # duty-% per N*s
+    max_duty: float  # %, upper clamp (the lower clamp is 0)
+    offset: float = 0.0  # duty-% at the moment force control started (minus Kp*e0 when bumpless)
+    integral: float = 0.0  # sum of e_k * T_k, N*s
+    last_error: float = 0.0
+    last_duty: float = 0.0
+
+    def start(self, duty_now: float, error_n: float, bumpless: bool = True) -> None:
+        """Begin force control from the duty the valve has now.
+
+        bumpless: offset = duty_now - Kp*e0, so the first output equals duty_now and
+        the P term acts on the change of the error from here (the velocity-form
+        reading of "added to the current duty cycle"). paper: offset = duty_now, so
+        the first output jumps by Kp*e0 (the literal reading).
+        """
+        self.integral = 0.0
+        self.offset = float(duty_now) - (self.kp * error_n if bumpless else 0.0)
+        self.last_error = float(error_n)
+        self.last_duty = float(duty_now)
+
+    def output(self, error_n: float) -> float:
+        return self.offset + self.kp * error_n + self.ki * self.integral
+
+    def step(self, error_n: float, dt_s: float) -> PIOut:
+        """One sample: integrate (unless that winds up), clamp, report the terms."""
+        base = self.offset + self.kp * error_n
+        candidate = base + self.ki * (self.integral + error_n * dt_s)
+        winding = (candidate > self.max_duty and error_n > 0) or (candidate < 0.0 and error_n < 0)
+        if not winding:
+            self.integral += error_n * dt_s
+        elif self.ki > 0:
+            # integrate only up to the clamp (never past it, never backwards)
+            edge = ((self.max_duty if error_n > 0 else 0.0) - base) / self.ki
+            if error_n > 0 and edge > self.integral or error_n < 0 and edge < self.integral:
+                self.integral = edge
+        p = self.kp * error_n
+        i = self.offset + self.ki * self.integral
+        u = p + i
+        duty = min(max(u, 0.0), self.max_duty)
+        self.last_error, self.last_duty = error_n, duty
+        sat = u < -1e-9 or u > self.max_duty + 1e-9 or winding
+        return PIOut(duty, error_n, p, i, sat, not winding)
+
+    def set_gains(self, kp: float, ki: float) -> None:
+        """Change gains without a bump: the unclamped output at the last error is kept.
+
+        The I term Ki*S is kept by rescaling S (or folded into the offset when the new
+        Ki is 0), and the change of Kp*e is folded into the offset.
+        """
+        i_term = self.ki * self.integral
+        self.offset += (self.kp - kp) * self.last_error
+        if ki > 0:
+            self.integral = i_term / ki
+        else:
+            self.offset += i_term
+            self.integral = 0.0
+        self.kp, self.ki = float(kp), float(ki)
+
+
+# ----------------------------------------------------------- mode machine
+
+
+@dataclass
+class CmdResult:
+    accepted: bool
+    reason: str = ""  # why it was rejected, or what it did
+
+
+@dataclass
+class StepOut:
+    """Everything one control step decided (the service maps it onto FingerDuty/FingerControl)."""
+
+    mode: str
+    duty_pct: float
+    target_n: float
+    force_contact_n: float
+    error_n: float
+    p_term: float
+    i_term: float
+    saturated: bool
+    contact: bool
+    fault: str
+    event: str
+    seq: int
+    t_ns: int
+    fresh: bool  # this step used a new FingerState
+
+
+@dataclass
+class FingerLogic:
+    """One finger's controller: modes, validation, safety. Not thread-safe (lock outside).
+
+    Call `command(cmd, now)` when a command arrives and `step(now, state)` on every
+    new FingerState (state-driven) and on every watchdog tick (`state=None`).
+    """
+
+    limits: LimitsSection
+    control: ControlSection
+    gains: GainProfile
+    sensor_period_s: float = 1.0 / 60.0  # nominal T, used when the measured one is implausible
+    transfer: str = "bumpless"
+
+    mode: str = "idle"
+    target_n: float = 0.0
+    duty_cmd: float = 0.0  # duty mode set-point, %
+    duty_pct: float = 0.0  # last output, %
+    fault: str = ""
+    latched: bool = False
+    stale: bool = True  # no state yet counts as stale
+    last_state: FingerState | None = None
+    last_rx: float = -math.inf  # `now` of the last fresh state
+    approach_t0: float = 0.0
+    approach_d0: float = 0.0
+    approach_capped: bool = False
+    pi: PI = field(init=False)
+    _events: list[str] = field(default_factory=list)
+    counters: dict = field(default_factory=lambda: {
+        "cmds_accepted": 0, "cmds_rejected": 0, "stale_vents": 0, "faults": 0, "hard_limit_trips": 0})
+    _last_pi: PIOut | None = None
+
+    def __post_init__(self):
+        if self.transfer not in TRANSFERS:
+            raise ValueError(f"transfer {self.transfer!r} is not one of {TRANSFERS}")
+        self.pi = PI(self.gains.kp, self.gains.ki, self.limits.max_duty_pct)
+
+    # ------------------------------------------------------------ commands
+    def validate(self, cmd: FingerCmd) -> str:
+        """'' when `cmd` may be applied, else the reason it is rejected."""
+        lim = self.limits
+        if cmd.mode not in ("idle", "duty", "approach", "force", "reset"):
+            return f"unknown mode {cmd.mode!r}"
+        for name in ("target_n", "duty_pct", "kp", "ki"):
+            v = getattr(cmd, name)
+            if v is not None and not _finite(v):
+                return f"{name}={v!r} is not a finite number"
+        if cmd.target_n is not None and not 0.0 <= cmd.target_n <= lim.max_target_n:
+            return f"target_n={cmd.target_n:g} N outside 0..limits.max_target_n={lim.max_target_n:g} N"
+        if cmd.duty_pct is not None and not 0.0 <= cmd.duty_pct <= lim.max_duty_pct:
+            return f"duty_pct={cmd.duty_pct:g} % outside 0..limits.max_duty_pct={lim.max_duty_pct:g} %"
+        for name in ("kp", "ki"):
+            v = getattr(cmd, name)
+            if v is not None and v < 0:
+                return f"{name}={v:g} is negative"
+        if cmd.mode in ("force", "approach") and cmd.target_n is None:
+            return f"mode {cmd.mode} needs target_n"
+        if cmd.mode == "duty" and cmd.duty_pct is None:
+            return "mode duty needs duty_pct"
+        if cmd.mode in ("duty", "approach", "force"):
+            if self.latched:
+                return f"fault latched ({self.fault}): send reset first"
+            if self.stale:
+                return "no fresh finger state (stale-state): the controller will not actuate"
+        return ""
+
+    def command(self, cmd: FingerCmd, now: float) -> CmdResult:
+        reason = self.validate(cmd)
+        if reason:
+            self.counters["cmds_rejected"] += 1
+            self._events.append(f"rejected {cmd.mode}: {reason}")
+            return CmdResult(False, reason)
+        self.counters["cmds_accepted"] += 1
+        if cmd.kp is not None or cmd.ki is not None:
+            kp = self.pi.kp if cmd.kp is None else float(cmd.kp)
+            ki = self.pi.ki if cmd.ki is None else float(cmd.ki)
+            self.pi.set_gains(kp, ki)
+            self._events.append(f"gains kp={kp:g} %/N ki={ki:g} %/(N*s)")
+        m = cmd.mode
+        src = f" from {cmd.source}" if cmd.source else ""
+        if m == "reset":
+            was = self.fault
+            self.latched = False
+            if not self.stale:
+                self.fault = ""
+            self._enter("idle", f"reset{src}" + (f" (cleared {was})" if was else ""))
+        elif m == "idle":
+            self._enter("idle", f"idle{src}")
+        elif m == "duty":
+            self.duty_cmd = float(cmd.duty_pct)
+            self._enter("duty", f"duty {self.duty_cmd:g} %{src}")
+        elif m == "approach":
+            self.target_n = float(cmd.target_n)
+            self.approach_t0 = now
+            self.approach_d0 = min(max(self.control.approach_start_duty_pct, self.duty_pct),
+                                   self.control.approach_max_duty_pct)
+            self.approach_capped = False
+            self._enter("approach", f"approach to {self.target_n:g} N from {self.approach_d0:.1f} %{src}")
+        elif m == "force":
+            new_target = float(cmd.target_n)
+            if self.mode == "force":
+                self.target_n = new_target  # the positional PI carries on (a set-point step)
+                self._events.append(f"force target {new_target:g} N{src}")
+            else:
+                self.target_n = new_target
+                self._start_force(f"force to {new_target:g} N{src}")
+        return CmdResult(True, "")
+
+    def _enter(self, mode: str, event: str) -> None:
+        if mode != "force":
+            self._last_pi = None
+        if mode == "idle":
+            self.target_n = 0.0
+        self.mode = mode
+        self._events.append(event)
+
+    def _force_now(self) -> float:
+        return self.last_state.force_contact_n if self.last_state is not None else 0.0
+
+    def _start_force(self, event: str) -> None:
+        e0 = self.target_n - self._force_now()
+        self.pi.start(self.duty_pct, e0, bumpless=self.transfer == "bumpless")
+        self._enter("force", f"{event} (from duty {self.duty_pct:.1f} %, {self.transfer})")
+
+    # ------------------------------------------------------------ safety
+    def vent(self, reason: str) -> None:
+        """Go to idle (duty 0) now, e.g. on shutdown."""
+        self._enter("idle", reason)
+        self.duty_pct = 0.0
+
+    def _check_state(self, now: float, state: FingerState | None) -> None:
+        if state is not None:
+            self.last_state = state
+            self.last_rx = now
+            if self.stale:
+                self.stale = False
+                if self.fault == FAULT_STALE:
+                    self.fault = ""
+                    self._events.append("fresh state: stale-state cleared (mode stays idle)")
+            if state.force_contact_n > self.limits.hard_force_limit_n and not self.latched:
+                self.latched = True
+                self.fault = (f"{FAULT_HARD_LIMIT}: contact force {state.force_contact_n:.2f} N above "
+                              f"limits.hard_force_limit_n={self.limits.hard_force_limit_n:g} N")
+                self.counters["faults"] += 1
+                self.counters["hard_limit_trips"] += 1
+                self._enter("idle", f"vent: {self.fault} (latched until reset)")
+        elif not self.stale and (now - self.last_rx) * 1000.0 > self.limits.state_stale_ms:
+            self.stale = True
+            vented = self.mode != "idle"
+            if not self.latched:
+                self.fault = FAULT_STALE
+            self.counters["stale_vents"] += 1
+            self.counters["faults"] += 1
+            self._enter("idle", f"vent: no finger state for {(now - self.last_rx) * 1000.0:.0f} ms "
+                                f"(limits.state_stale_ms={self.limits.state_stale_ms:g})"
+                                + ("; mode was active, re-command after fresh state" if vented else ""))
+
+    def _dt(self, state: FingerState) -> float:
+        prev = self.last_state
+        if prev is None:
+            return self.sensor_period_s
+        dt = (state.t_ns - prev.t_ns) * 1e-9
+        if not 0.0 < dt <= self.limits.state_stale_ms / 1000.0:
+            return self.sensor_period_s
+        return dt
+
+    # ------------------------------------------------------------ stepping
+    def step(self, now: float, state: FingerState | None = None) -> StepOut:
+        dt = self._dt(state) if state is not None else 0.0
+        prev_contact = self.last_state.contact if self.last_state is not None else False
+        self._check_state(now, state)
+        s = self.last_state
+        contact = bool(s.contact) if s is not None else False
+        force = s.force_contact_n if s is not None else 0.0
+        if state is not None and contact != prev_contact:
+            self._events.append(f"contact {'made' if contact else 'lost'} at {force:.2f} N")
+        p = i = 0.0
+        err = self.target_n - force if self.mode in ("approach", "force") else 0.0
+        sat = False
+        if self.mode == "idle":
+            duty = 0.0
+        elif self.mode == "duty":
+            duty = self.duty_cmd
+        elif self.mode == "approach":
+            if contact:
+                self._start_force(f"contact at {force:.2f} N during approach: force control to {self.target_n:g} N")
+                duty = self.duty_pct  # the switch step holds the duty: no jump
+            else:
+                c = self.control
+                duty = self.approach_d0 + c.approach_rate_pct_s * (now - self.approach_t0)
+                if duty >= c.approach_max_duty_pct:
+                    duty = c.approach_max_duty_pct
+                    sat = True
+                    if not self.approach_capped:
+                        self.approach_capped = True
+                        self._events.append(f"approach: no contact up to {duty:.1f} % (holding there)")
+                duty = max(duty, 0.0)
+        else:  # force
+            if state is not None:
+                out = self.pi.step(err, dt)
+                self._last_pi = out
+            out = self._last_pi
+            if out is None:  # just started, no new sample yet: hold
+                duty, p, i = self.duty_pct, 0.0, self.duty_pct
+            else:
+                duty, p, i, sat = out.duty_pct, out.p_term, out.i_term, out.saturated
+        duty = min(max(duty, 0.0), self.limits.max_duty_pct)
+        self.duty_pct = duty
+        event = "; ".join(self._events)
+        self._events.clear()
+        return StepOut(self.mode, duty, self.target_n, force, err, p, i, sat, contact, self.fault, event,
+                       s.seq if s is not None else 0, s.t_ns if s is not None else 0, state is not None)

@@ -1,0 +1,88 @@
+"""Tune the force PI against the pure plant model (tests/finger_controller/plant.py).
+
+    .venv/bin/python tools/tune_control.py            # grid search, prints the best gains
+    .venv/bin/python tools/tune_control.py --kp 8 --ki 60   # figures for one pair
+
+Scenario (the paper's VI-C): approach from 0 % at the hand's approach rate until
+contact, force control to 2.5 N (bumpless), then a set-point step 2.5 -> 3 -> 2 N.
+Scored on the TRUE contact force: settling into +-0.1 N, overshoot, over plant
+gains 0.08 / 0.1 / 0.2 N per duty-% (0.08 still reaches 3 N below the 85 % duty cap) (robustness to the object and the finger).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+
+from finger_controller.plant import FingerPlant, metrics, run_closed_loop  # noqa: E402
+from softhand.config import load_hand  # noqa: E402
+from softhand.contract import FingerCmd  # noqa: E402
+from softhand.control import FingerLogic  # noqa: E402
+from softhand.config import GainProfile  # noqa: E402
+
+
+def scenario(kp, ki, gain=0.1, transfer="bumpless", noise=0.0, delay=0.002, sensor_hz=60.0, hand=None):
+    cfg = hand or load_hand()
+    logic = FingerLogic(cfg.limits, cfg.control, GainProfile(kp, ki), 1.0 / sensor_hz, transfer)
+    plant = FingerPlant(gain_n_per_pct=gain, noise_n=noise, delay_s=delay, sensor_hz=sensor_hz)
+    cmds = [(0.05, FingerCmd("approach", target_n=2.5)), (6.0, FingerCmd("force", target_n=3.0)),
+            (10.0, FingerCmd("force", target_n=2.0))]
+    rows = run_closed_loop(logic, plant, cmds, 14.0)
+    t_contact = next(r[0] for r in rows if r[4] == "force")
+    m1 = metrics(rows, t_contact, 2.5, t1=6.0)
+    m2 = metrics(rows, 6.0, 3.0, t1=10.0)
+    m3 = metrics(rows, 10.0, 2.0, t1=14.0)
+    return {"t_contact_s": t_contact, "contact": m1, "step_up": m2, "step_down": m3}
+
+
+def score(res_by_gain):
+    s = 0.0
+    for res in res_by_gain:
+        for k in ("contact", "step_up", "step_down"):
+            m = res[k]
+            st = m["settling_s"] if m["settling_s"] is not None else 10.0
+            s += st + 10.0 * m["overshoot_n"]
+    return s
+
+
+def fmt(name, m):
+    st = "none" if m["settling_s"] is None else f"{m['settling_s']:.2f} s"
+    rise = "none" if m["rise_s"] is None else f"{m['rise_s']:.2f} s"
+    return f"{name}: rise90 {rise}, settle(+-0.1 N) {st}, overshoot {m['overshoot_n']:.2f} N, final {m['final_n']:.2f} N"
+
+
+def report(kp, ki, transfer="bumpless"):
+    for gain in (0.08, 0.1, 0.2):
+        for noise in (0.0, 0.03):
+            r = scenario(kp, ki, gain, transfer, noise)
+            print(f"kp={kp:g} ki={ki:g} {transfer} plant {gain:g} N/% noise {noise:g} N: contact at {r['t_contact_s']:.2f} s")
+            for k in ("contact", "step_up", "step_down"):
+                print("   ", fmt(k, r[k]))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--kp", type=float)
+    ap.add_argument("--ki", type=float)
+    ap.add_argument("--transfer", default="bumpless")
+    a = ap.parse_args()
+    if a.kp is not None:
+        report(a.kp, a.ki, a.transfer)
+        return
+    best = []
+    for kp, ki in itertools.product((0, 1, 2, 3, 4, 6, 8, 10, 12), (5, 10, 15, 20, 30, 40, 60, 80)):
+        res = [scenario(kp, ki, g, a.transfer) for g in (0.08, 0.1, 0.2)]
+        best.append((score(res), kp, ki))
+    best.sort()
+    for s, kp, ki in best[:8]:
+        print(f"score {s:6.2f}  kp={kp} ki={ki}")
+    report(best[0][1], best[0][2], a.transfer)
+
+
+if __name__ == "__main__":
+    main()
