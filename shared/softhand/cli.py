@@ -128,6 +128,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objects", default=None, help="safe-grasp: comma list")
     p.add_argument("--forces", default=None, help="safe-grasp: set-points of finger 3, comma list")
     p.add_argument("--trials", type=int, default=None, help="safe-grasp: trials per set-point")
+    p.add_argument("--baseline", choices=("none", "matched", "fixed", "both"), default=None,
+                   help="safe-grasp: fixed-duty baselines without force control (default both)")
+    p.add_argument("--baseline-duty", type=float, default=None,
+                   help="safe-grasp: the one fixed duty for all objects (default: the 2 N set-point's duty)")
+    p.add_argument("--baseline-trials", type=int, default=None, help="safe-grasp: trials of the fixed baseline")
+    p.add_argument("--matched-trials", type=int, default=None, help="safe-grasp: trials of the duty-matched baseline")
+    p.add_argument("--shake-s", type=float, default=None, help="safe-grasp: shake duration")
 
     p = sub.add_parser("demo", help="start the simulated hand and run a short version of every experiment")
     _common(p)

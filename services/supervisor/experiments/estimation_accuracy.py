@@ -1,0 +1,178 @@
+"""Accuracy of the contact-force estimate (paper section VI-B, Figs. 6 and 7).
+
+Procedure: a scale is placed at distance d from the finger (--finger, default 3);
+the finger's duty is raised (duty mode) until the scale reads the reference
+(--reference-n, default 2.0 N = the paper's 200 g), held there, and the estimated
+contact force F_c = F_m - F_i(bend) is compared with the scale. Then d grows
+(--distances, mm) so the reference is reached at larger bend angles.
+
+Sim: the loop closes on the scale reading (sim/truth object_reading_n). Real
+hand: the operator reads the scale and types the reading after each duty step.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+
+from softhand import contract as C
+
+from .. import plots
+from ..framework import Progress, Supervisor, floats_arg, say
+from .calibration import ensure_calibrated
+from .step_response import wait_returned
+
+DEFAULT_DISTANCES_MM = (20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 55.0)  # finger 3: bend ~25-80 deg at contact
+TOLERANCE_N = 0.03  # the scale reading counts as "at the reference" within this
+SETTLE_S = 0.5  # ... for this long
+AVG_S = 0.2  # reading averaged over this window (PWM ripple)
+HOLD_S = 2.0  # then the estimate and the reading are averaged over this hold
+MIN_HOLD_S = 0.6
+FAR_MM = 500.0  # the other fingers stay away from the scale
+
+
+def _distances(finger: int, d: float) -> list[float]:
+    out = [FAR_MM] * C.N_FINGERS
+    out[finger - 1] = float(d)
+    return out
+
+
+def reach_reference_sim(sup: Supervisor, finger: int, ref: float, timeout_s: float = 15.0) -> tuple[bool, float]:
+    """Duty mode, integral loop on the scale reading until it holds `ref`; returns (ok, duty).
+
+    The reading is averaged over the last AVG_S (the PWM ripple shakes it at 30 Hz).
+    """
+    max_duty = sup.cfg.limits.max_duty_pct
+    duty, t0, inside, last = 0.0, time.monotonic(), None, time.monotonic()
+    touching = False
+    capped_since = None
+    hist: deque = deque()
+    while True:
+        sup.check()
+        now = time.monotonic()
+        dt, last = now - last, now
+        hist.append((now, sup.truth().object_reading_n))
+        while hist and hist[0][0] < now - AVG_S:
+            hist.popleft()
+        reading = sum(r for _, r in hist) / len(hist)
+        if not touching:
+            duty = min(duty + 30.0 * dt, max_duty)  # approach ramp, 30 %/s
+            touching = reading > 0.5 * ref
+        else:
+            duty = float(np.clip(duty + 4.0 * (ref - reading) * dt, 0.0, max_duty))  # %/s per N
+        sup.command(finger, "duty", duty_pct=duty)
+        if touching and abs(reading - ref) < TOLERANCE_N:
+            inside = inside or now
+            if now - inside >= SETTLE_S:
+                return True, duty
+        else:
+            inside = None
+        if duty >= max_duty and reading < ref - TOLERANCE_N:
+            capped_since = capped_since or now
+        else:
+            capped_since = None
+        if now - t0 > timeout_s or (capped_since is not None and now - capped_since > 1.5):
+            return False, duty
+        sup.sleep(0.02)
+
+
+def reach_reference_operator(sup: Supervisor, finger: int, ref: float) -> tuple[bool, float, float | None]:
+    """Real hand: step the duty, the operator types the scale reading (N, or grams with a 'g')."""
+    duty, prev = 20.0, None
+    for _ in range(40):
+        sup.command(finger, "duty", duty_pct=duty)
+        sup.sleep(1.0)
+        ans = sup.prompt(f"duty {duty:.1f} %: scale reading? (N, or e.g. '180g'; empty = 0)").strip().lower()
+        try:
+            reading = float(ans[:-1]) * 9.81e-3 if ans.endswith("g") else float(ans or 0.0)
+        except ValueError:
+            continue
+        if abs(reading - ref) < max(TOLERANCE_N, 0.02 * ref):
+            return True, duty, reading
+        if prev is not None and reading > prev[1] + 1e-3:
+            slope = (reading - prev[1]) / max(duty - prev[0], 1e-3)
+            step = float(np.clip((ref - reading) / slope, -5.0, 5.0))
+        else:
+            step = 3.0 if reading < ref else -2.0
+        prev = (duty, reading)
+        duty = float(np.clip(duty + step, 0.0, sup.cfg.limits.max_duty_pct))
+    return False, duty, None
+
+
+def run(sup: Supervisor, results, args) -> None:
+    finger = int(getattr(args, "finger", 3) or 3)
+    ref = float(getattr(args, "reference_n", 2.0) or 2.0)
+    dists = floats_arg(getattr(args, "distances", None), DEFAULT_DISTANCES_MM)
+    hold_s = sup.scaled(HOLD_S, MIN_HOLD_S)
+    m = results.metrics
+    m.update({"finger": finger, "reference_n": ref, "distances_mm": dists, "hold_s": hold_s,
+              "tolerance_n": TOLERANCE_N})
+    m["calibration"] = ensure_calibrated(sup, results, [finger])
+    prog = Progress(len(dists), "estimation-accuracy", stop=sup.stop)
+    rows, failed = [], []
+    for d in dists:
+        sup.vent_all()
+        wait_returned(sup, finger)
+        sup.place("scale", distance_mm=_distances(finger, d), trial_seed=sup.seed(),
+                  text=f"Place the scale {d:g} mm from finger {finger} (tare it)")
+        sup.sleep(0.2)
+        if sup.is_sim:
+            ok, duty = reach_reference_sim(sup, finger, ref)
+            operator_reading = None
+        else:
+            ok, duty, operator_reading = reach_reference_operator(sup, finger, ref)
+        if not ok:
+            failed.append(d)
+            prog.step(f"d = {d:g} mm: the scale never held {ref:g} N (duty {duty:.0f} %): skipped")
+            continue
+        with sup.capture() as cap:
+            sup.sleep(hold_s)
+        st = cap.arrays("state", finger=finger)
+        tr = cap.arrays("truth")
+        reading = float(np.mean(tr["object_reading_n"])) if tr["t_s"].size else operator_reading
+        est = float(np.mean(st["force_contact_n"]))
+        row = {"distance_mm": d, "bend_deg": float(np.mean(st["bend_deg"])), "reference_n": float(reading),
+               "estimate_n": est, "error_n": est - float(reading), "duty_pct": duty,
+               "force_measured_n": float(np.mean(st["force_measured_n"])),
+               "force_internal_n": float(np.mean(st["force_internal_n"])),
+               "estimate_std_n": float(np.std(st["force_contact_n"])), "n": int(st["t_s"].size)}
+        if tr["t_s"].size:
+            row["true_force_n"] = float(np.mean(tr["force_contact_n"][:, finger - 1]))
+        rows.append(row)
+        prog.step(f"d = {d:g} mm: bend {row['bend_deg']:.1f} deg, scale {reading:.3f} N, estimate {est:.3f} N, "
+                  f"error {row['error_n']:+.3f} N")
+    sup.vent_all()
+    m["per_distance"] = rows
+    m["failed_distances_mm"] = failed
+    if rows:
+        errs = np.array([r["error_n"] for r in rows])
+        m["max_error_n"] = float(np.max(np.abs(errs)))
+        m["min_error_n"] = float(np.min(np.abs(errs)))
+        m["rms_error_n"] = float(np.sqrt(np.mean(errs ** 2)))
+        m["mean_error_n"] = float(np.mean(errs))
+        m["bend_range_deg"] = [min(r["bend_deg"] for r in rows), max(r["bend_deg"] for r in rows)]
+        results.plot(plots.estimation(rows), "estimation-accuracy")
+        results.csv("estimation-accuracy", ("distance_mm", "bend_deg", "reference_n", "estimate_n", "error_n"),
+                    [(r["distance_mm"], r["bend_deg"], r["reference_n"], r["estimate_n"], r["error_n"]) for r in rows])
+        say(f"[estimation-accuracy] max |error| {m['max_error_n']:.3f} N, RMS {m['rms_error_n']:.3f} N over "
+            f"{len(rows)} distances")
+    else:
+        m["max_error_n"] = m["rms_error_n"] = None
+    lines = ["# Contact-force estimation accuracy (paper Figs. 6-7)", "",
+             f"Finger {finger} presses a scale until it reads {ref:g} N (held {hold_s:.1f} s); the estimate "
+             f"F_c = F_m - F_i(bend) is averaged over the hold. Seed {results.seed}.", "",
+             "| distance (mm) | bend (deg) | scale (N) | estimate (N) | error (N) | F_m (N) | F_i (N) | duty (%) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['distance_mm']:g} | {r['bend_deg']:.1f} | {r['reference_n']:.3f} | {r['estimate_n']:.3f} | "
+                     f"{r['error_n']:+.3f} | {r['force_measured_n']:.3f} | {r['force_internal_n']:.3f} | "
+                     f"{r['duty_pct']:.1f} |")
+    if rows:
+        lines += ["", f"Max |error| {m['max_error_n']:.3f} N, min {m['min_error_n']:.3f} N, RMS "
+                      f"{m['rms_error_n']:.3f} N. Paper: the error ranges from 0.01 to 0.15 N at most."]
+    if failed:
+        lines += ["", f"Not reached (beyond the finger's reach at max duty): {', '.join(f'{d:g}' for d in failed)} mm."]
+    lines += ["", "Plot: estimation-accuracy.png (Fig. 7)."]
+    results.report("\n".join(lines))

@@ -1,0 +1,338 @@
+"""Force-control step response (paper section VI-C, Fig. 8).
+
+Procedure per repetition: the finger (--finger, default 3) is actuated in duty
+mode until its chamber holds 65 kPa, which brings it into contact with a solid
+object (the spray can, placed close); then the force target steps 0 -> 3 N
+(force mode), is held 60 s (x --duration-scale), steps to 2 N and is held again;
+then the finger is vented. 5 repetitions (--reps). With no --gains it runs the
+hand's own gain profile and the paper's (Kp 10, Ki 1.5) and reports both.
+
+Metrics (per step, then pooled): settling time (the 100 ms moving average of the
+estimated contact force enters the band max(0.1 N, 2 % of the target) and stays
+there to the end of the segment), RMS error after settling, overshoot beyond the
+target (same smoothing), steady-state error (mean over the last quarter of the
+segment), duty range after settling; the same on the sim's true force.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import plots
+from ..framework import Progress, Supervisor, profiles_to_run, say
+from .calibration import ensure_calibrated
+
+PRESSURE_KPA = 65.0
+STEPS_N = (3.0, 2.0)
+HOLD_S = 60.0
+MIN_HOLD_S = 2.0
+CAN_DISTANCE_MM = None  # the scene default: the can is touched at ~40 % duty, 65 kPa presses it ~1 N
+BAND_N = 0.1
+BAND_FRAC = 0.02
+SMOOTH_S = 0.1
+SETTLING_BAND = (f"±max({BAND_N} N, {BAND_FRAC * 100:g} % of the target) around the target, on the "
+                 f"{SMOOTH_S * 1000:.0f} ms centred moving average of the estimated contact force; settled = inside and "
+                 "staying inside until the end of the segment; time from the set-point command")
+
+
+# ------------------------------------------------------------------ analysis (pure)
+
+
+def band_for(target: float) -> float:
+    return max(BAND_N, BAND_FRAC * abs(target))
+
+
+def moving_average(t: np.ndarray, y: np.ndarray, window_s: float = SMOOTH_S) -> np.ndarray:
+    """Centred moving average over `window_s` (time based: tolerates irregular samples; no lag)."""
+    if y.size == 0:
+        return y
+    c = np.concatenate([[0.0], np.cumsum(y)])
+    lo = np.searchsorted(t, t - window_s / 2, side="left")
+    hi = np.searchsorted(t, t + window_s / 2, side="right")
+    return (c[hi] - c[lo]) / np.maximum(hi - lo, 1)
+
+
+def segment_metrics(t, force, target: float, t_cmd: float, t_end: float, prev_target: float,
+                    duty_t=None, duty=None, true_t=None, true_f=None) -> dict:
+    """Metrics of one set-point segment [t_cmd, t_end) of a force trace."""
+    t = np.asarray(t, float)
+    force = np.asarray(force, float)
+    sel = (t >= t_cmd) & (t < t_end)
+    ts, fs = t[sel], force[sel]
+    band = band_for(target)
+    out = {"target_n": float(target), "from_n": float(prev_target), "band_n": band, "n": int(ts.size),
+           "duration_s": float(t_end - t_cmd)}
+    if ts.size < 3:
+        out.update(settled=False, settling_time_s=None)
+        return out
+    sm = moving_average(ts, fs)
+    outside = np.abs(sm - target) > band
+    if not outside.any():
+        k = 0
+    elif outside[-1]:
+        k = None
+    else:
+        k = int(np.nonzero(outside)[0][-1]) + 1
+    up = target >= prev_target
+    over = (sm - target) if up else (target - sm)
+    out["overshoot_n"] = float(max(0.0, over.max()))
+    tail = ts >= ts[0] + 0.75 * (ts[-1] - ts[0])
+    out["steady_state_error_n"] = float(np.mean(fs[tail] - target))
+    if k is None:
+        out.update(settled=False, settling_time_s=None)
+        err = fs[tail] - target
+    else:
+        out.update(settled=True, settling_time_s=float(ts[k] - t_cmd))
+        err = fs[k:] - target
+        t_settle = ts[k]
+        if duty is not None and len(duty):
+            dt_, dd = np.asarray(duty_t, float), np.asarray(duty, float)
+            ds = dd[(dt_ >= t_settle) & (dt_ < t_end)]
+            if ds.size:
+                out["duty_range_pct"] = [float(np.percentile(ds, 5)), float(np.percentile(ds, 95))]
+                out["duty_minmax_pct"] = [float(ds.min()), float(ds.max())]
+                out["duty_mean_pct"] = float(ds.mean())
+        if true_f is not None and len(true_f):
+            tt, tf = np.asarray(true_t, float), np.asarray(true_f, float)
+            ts_ = tf[(tt >= t_settle) & (tt < t_end)]
+            if ts_.size:
+                out["rms_error_true_n"] = float(np.sqrt(np.mean((ts_ - target) ** 2)))
+                out["mean_true_n"] = float(ts_.mean())
+    out["rms_error_n"] = float(np.sqrt(np.mean(err ** 2))) if err.size else None
+    out["_err"] = err  # pooled by the caller, removed before writing
+    return out
+
+
+def pool(segments: list[dict]) -> dict:
+    """Pooled metrics over segments (RMS over all after-settling samples)."""
+    errs = [s.pop("_err") for s in segments if "_err" in s]
+    allerr = np.concatenate(errs) if errs else np.zeros(0)
+    st = [s["settling_time_s"] for s in segments if s.get("settling_time_s") is not None]
+    duty_lo = [s["duty_range_pct"][0] for s in segments if "duty_range_pct" in s]
+    duty_hi = [s["duty_range_pct"][1] for s in segments if "duty_range_pct" in s]
+    true_rms = [s["rms_error_true_n"] for s in segments if "rms_error_true_n" in s]
+    out = {
+        "rms_error_n": float(np.sqrt(np.mean(allerr ** 2))) if allerr.size else None,
+        "settling_time_s": float(np.median(st)) if st else None,
+        "settling_time_max_s": float(max(st)) if st else None,
+        "settled_all": all(s.get("settled") for s in segments) and bool(segments),
+        "overshoot_n": float(max((s.get("overshoot_n", 0.0) for s in segments), default=0.0)),
+        "steady_state_error_n": float(np.mean([abs(s["steady_state_error_n"]) for s in segments
+                                               if "steady_state_error_n" in s])) if segments else None,
+        "duty_range_pct": [float(min(duty_lo)), float(max(duty_hi))] if duty_lo else None,
+        "rms_error_true_n": float(np.sqrt(np.mean(np.square(true_rms)))) if true_rms else None,
+        "n_segments": len(segments),
+    }
+    return out
+
+
+# ------------------------------------------------------------------ hand procedures
+
+
+class ControllerVented(RuntimeError):
+    """The finger-controller went idle by itself during a segment (a safety trip, e.g. stale-state)."""
+
+
+MAX_RETRIES = 2
+
+
+def check_not_vented(co: dict, t_from: float, t_to: float) -> None:
+    """Raise ControllerVented when the controller left force/approach mode in [t_from, t_to)."""
+    sel = (co["t_s"] >= t_from) & (co["t_s"] < t_to)
+    idle = sel & (co["mode"] == "idle")
+    if idle.any():
+        k = int(np.nonzero(idle)[0][0])
+        ev = [e for e in co["event"][sel] if e] + [f for f in co["fault"][sel] if f]
+        raise ControllerVented(f"controller went idle at t={co['t_s'][k]:.2f} s: "
+                               + ("; ".join(dict.fromkeys(ev)) or "no event"))
+
+
+def with_retries(fn, prog, label: str, retries: list):
+    """Run one repetition; a controller safety vent (machine stall) repeats it, at most MAX_RETRIES times."""
+    for attempt in range(MAX_RETRIES + 1):
+        try:
+            return fn()
+        except ControllerVented as e:
+            retries.append(f"{label}: {e}")
+            prog.note(f"{label}: {e}; repeating" if attempt < MAX_RETRIES else f"{label}: {e}; giving up")
+            if attempt == MAX_RETRIES:
+                raise
+
+
+def wait_returned(sup: Supervisor, finger: int, timeout_s: float = 3.0) -> None:
+    sup.wait_for(lambda: sup.state(finger).bend_deg < 2.0 and (sup.pressure_kpa(finger) or 0.0) < 3.0, timeout_s)
+
+
+def hold_pressure(sup: Supervisor, finger: int, kpa: float, timeout_s: float = 4.0) -> float:
+    """Duty mode, closed loop on the chamber pressure until it holds `kpa`; returns the duty."""
+    max_duty = sup.cfg.limits.max_duty_pct
+    duty, t0, inside_since = 0.0, time.monotonic(), None
+    ramp_rate = 80.0  # %/s until the pressure first reaches the target
+    reached = False
+    last = t0
+    while True:
+        sup.check()
+        now = time.monotonic()
+        dt, last = now - last, now
+        p = sup.pressure_kpa(finger) or 0.0
+        if not reached:
+            duty = min(duty + ramp_rate * dt, max_duty)
+            reached = p >= kpa
+        else:
+            duty = float(np.clip(duty + 4.0 * (kpa - p) * dt, 0.0, max_duty))  # %/s per kPa
+        sup.command(finger, "duty", duty_pct=duty)
+        if abs(p - kpa) < 2.0:
+            inside_since = inside_since or now
+            if now - inside_since > 0.3:
+                return duty
+        else:
+            inside_since = None
+        if now - t0 > timeout_s:
+            return duty
+        sup.sleep(0.02)
+
+
+def one_repetition(sup: Supervisor, finger: int, profile: str, hold_s: float, distance_mm: float,
+                   rep: int) -> dict:
+    sup.vent_all()
+    wait_returned(sup, finger)
+    sup.place("spray-can", distance_mm=distance_mm, trial_seed=sup.seed(),
+              text=f"Place a solid object (spray can) against finger {finger}")
+    with sup.capture() as cap:
+        t_start = cap.mark("duty to 65 kPa")
+        duty65 = hold_pressure(sup, finger, PRESSURE_KPA)
+        contact = sup.wait_for(lambda: sup.state(finger).contact, 2.0)
+        f0 = sup.state(finger).force_contact_n
+        cmds = []
+        for target in STEPS_N:
+            cmds.append((cap.mark(f"force {target:g} N"), target))
+            sup.command(finger, "force", target_n=target, profile=profile)
+            sup.sleep(hold_s)
+        t_end = cap.now_s()
+    sup.vent_all()
+    st = cap.arrays("state", finger=finger)
+    du = cap.arrays("duty", finger=finger)
+    tr = cap.arrays("truth", finger=finger)
+    check_not_vented(cap.arrays("control", finger=finger), cmds[0][0] + 0.05, t_end)
+    segs = []
+    prev = 0.0
+    for k, (t_cmd, target) in enumerate(cmds):
+        t_next = cmds[k + 1][0] if k + 1 < len(cmds) else t_end
+        segs.append(segment_metrics(st["t_s"], st["force_contact_n"], target, t_cmd, t_next, prev,
+                                    du["t_s"], du["duty_pct"], tr["t_s"], tr["force_contact_n"]))
+        prev = target
+    trace = {"t": st["t_s"], "force": st["force_contact_n"], "duty_t": du["t_s"], "duty": du["duty_pct"],
+             "true_t": tr["t_s"], "true": tr["force_contact_n"], "cmds": cmds, "t_start": t_start, "t_end": t_end}
+    return {"rep": rep, "duty_65kpa_pct": duty65, "contact_at_65kpa": bool(contact), "force_at_65kpa_n": f0,
+            "segments": segs, "_trace": trace}
+
+
+def target_trace(t, cmds):
+    tgt = np.zeros_like(t)
+    for t_cmd, target in cmds:
+        tgt[t >= t_cmd] = target
+    return tgt
+
+
+def run(sup: Supervisor, results, args) -> None:
+    finger = int(getattr(args, "finger", 3) or 3)
+    reps = int(getattr(args, "reps", None) or 5)
+    hold_s = sup.scaled(HOLD_S, MIN_HOLD_S)
+    distance = CAN_DISTANCE_MM
+    profiles = profiles_to_run(sup, args)
+    m = results.metrics
+    m.update({"finger": finger, "reps": reps, "hold_s": hold_s, "steps_n": list(STEPS_N),
+              "pressure_kpa": PRESSURE_KPA, "settling_band": SETTLING_BAND, "object": "spray-can",
+              "distance_mm": distance, "profiles_run": profiles})
+    m["calibration"] = ensure_calibrated(sup, results, [finger])
+    prog = Progress(reps * len(profiles), "step-response", stop=sup.stop)
+    m["profiles"] = {}
+    for prof in profiles:
+        kp, ki = sup.gains(prof)
+        reps_out, retries = [], []
+        for r in range(reps):
+            rr = with_retries(lambda: one_repetition(sup, finger, prof, hold_s, distance, r + 1), prog,
+                              f"{prof} rep {r + 1}", retries)
+            reps_out.append(rr)
+            s1 = rr["segments"][0]
+            prog.step(f"{prof} rep {r + 1}: 3 N settles in {_fmt(s1.get('settling_time_s'), 's')}, "
+                      f"RMS {_fmt(s1.get('rms_error_n'), 'N')}; 2 N settles in "
+                      f"{_fmt(rr['segments'][1].get('settling_time_s'), 's')}")
+        allsegs = [s for rr in reps_out for s in rr["segments"]]
+        per_rep = []
+        for rr in reps_out:
+            segs = [dict(s) for s in rr["segments"]]
+            pr = pool(segs)
+            pr.update(rep=rr["rep"], duty_65kpa_pct=rr["duty_65kpa_pct"], force_at_65kpa_n=rr["force_at_65kpa_n"],
+                      contact_at_65kpa=rr["contact_at_65kpa"],
+                      segments=[{k: v for k, v in s.items() if k != "_err"} for s in segs])
+            per_rep.append(pr)
+        pooled = pool(allsegs)
+        pooled.update(kp=kp, ki=ki, repetitions=per_rep, retries=retries)
+        m["profiles"][prof] = pooled
+        tr = reps_out[0]["_trace"]
+        t0 = tr["cmds"][0][0] - 1.0
+        sel = tr["t"] >= t0
+        fig = plots.step_response(tr["t"][sel] - t0 - 1.0, tr["force"][sel], target_trace(tr["t"][sel], tr["cmds"]),
+                                  duty=(tr["duty_t"][tr["duty_t"] >= t0] - t0 - 1.0, tr["duty"][tr["duty_t"] >= t0]),
+                                  true_force=(tr["true_t"][tr["true_t"] >= t0] - t0 - 1.0,
+                                              tr["true"][tr["true_t"] >= t0]) if sup.is_sim else None,
+                                  title=f"Step response, finger {finger}, profile {prof} (Kp {kp:g}, Ki {ki:g})")
+        results.plot(fig, f"step-response-{prof}")
+        say(f"[step-response] profile {prof}: RMS {_fmt(pooled['rms_error_n'], 'N')}, settling "
+            f"{_fmt(pooled['settling_time_s'], 's')} (max {_fmt(pooled['settling_time_max_s'], 's')}), overshoot "
+            f"{pooled['overshoot_n']:.3f} N")
+    first = profiles[0]
+    m["profile"] = first
+    for k in ("rms_error_n", "settling_time_s", "settling_time_max_s", "overshoot_n", "steady_state_error_n",
+              "duty_range_pct", "rms_error_true_n", "kp", "ki"):
+        m[k] = m["profiles"][first][k]
+    m["per_repetition"] = m["profiles"][first]["repetitions"]
+    results.report(report_md(m, "Step response (paper Fig. 8)", finger, PAPER_STEP))
+
+
+PAPER_STEP = {"rms_error_n": "0.1", "settling_time_s": "~0.4", "overshoot_n": "-", "duty_range_pct": "-"}
+
+
+def _fmt(v, unit="", nd=3):
+    if v is None:
+        return "n/a"
+    if isinstance(v, (list, tuple)):
+        return "-".join(f"{x:.0f}" for x in v) + (f" {unit}" if unit else "")
+    return f"{v:.{nd}f}" + (f" {unit}" if unit else "")
+
+
+def report_md(m: dict, title: str, finger: int, paper: dict) -> str:
+    profs = list(m["profiles"])
+    lines = [f"# {title}", "", f"Finger {finger}; settling band: {m['settling_band']}.", ""]
+    if "steps_n" in m:
+        lines.append(f"Per repetition: duty mode to {m['pressure_kpa']:g} kPa against the {m['object']}, then force "
+                     f"targets {' -> '.join(f'{s:g}' for s in m['steps_n'])} N, {m['hold_s']:.1f} s each; "
+                     f"{m['reps']} repetitions per profile.")
+    else:
+        lines.append(f"Approach from {m.get('approach_start_duty_pct', 0):g} % duty at "
+                     f"{m.get('approach_rate_pct_s', 0):g} %/s until contact, then force control to "
+                     f"{m['target_n']:g} N for {m['hold_s']:.1f} s; {m['reps']} repetitions per profile.")
+    lines += ["", "| metric | " + " | ".join(f"{p} (Kp {m['profiles'][p]['kp']:g}, Ki {m['profiles'][p]['ki']:g})"
+                                             for p in profs) + " | paper |",
+              "|---|" + "---|" * (len(profs) + 1)]
+    rows = [("RMS error after settling (N)", "rms_error_n", 3), ("settling time, median (s)", "settling_time_s", 3),
+            ("settling time, max (s)", "settling_time_max_s", 3), ("overshoot (N)", "overshoot_n", 3),
+            ("steady-state error, mean abs (N)", "steady_state_error_n", 3),
+            ("duty range after settling, p5-p95 (%)", "duty_range_pct", 0),
+            ("RMS error of the true force (sim) (N)", "rms_error_true_n", 3)]
+    if "contact_time_s" in m["profiles"][profs[0]]:
+        rows.insert(0, ("time to contact (s)", "contact_time_s", 2))
+    for label, key, nd in rows:
+        cells = [_fmt(m["profiles"][p].get(key), "", nd) for p in profs]
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {paper.get(key, '-')} |")
+    lines += ["", "Per repetition (first profile):", ""]
+    reps = m["profiles"][profs[0]]["repetitions"]
+    lines += ["| rep | RMS (N) | settling median (s) | overshoot (N) | duty range (%) |", "|---|---|---|---|---|"]
+    for r in reps:
+        lines.append(f"| {r['rep']} | {_fmt(r.get('rms_error_n'))} | {_fmt(r.get('settling_time_s'))} | "
+                     f"{_fmt(r.get('overshoot_n'))} | {_fmt(r.get('duty_range_pct'))} |")
+    lines += ["", "Plots: " + ", ".join(f"{m.get('plot_prefix', 'step-response')}-{p}.png" for p in profs) + "."]
+    return "\n".join(lines)

@@ -1,0 +1,34 @@
+"""Estimation accuracy: a short run on the simulated hand (quick calibration included)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.timeout(90)
+def test_estimation_accuracy_short_run(tmp_path):
+    out = tmp_path / "est"
+    p = subprocess.run([sys.executable, "-m", "softhand", "experiment", "estimation-accuracy", "--sim",
+                        "--distances", "25,45", "--duration-scale", "0.1", "--out", str(out),
+                        "--calibration-dir", str(tmp_path / "cal"), "--seed", "5"],
+                       capture_output=True, text=True, timeout=85)
+    assert p.returncode == 0, p.stdout[-4000:] + p.stderr[-4000:]
+    doc = json.loads((out / "results.json").read_text())
+    m = doc["metrics"]
+    assert doc["complete"] and doc["seed"] == 5
+    assert m["calibration"]["action"].startswith("quick calibration")  # no model yet: calibrated first
+    rows = m["per_distance"]
+    assert [r["distance_mm"] for r in rows] == [25.0, 45.0]
+    for r in rows:
+        assert abs(r["reference_n"] - 2.0) < 0.06
+        assert abs(r["error_n"] - (r["estimate_n"] - r["reference_n"])) < 1e-9
+    assert rows[1]["bend_deg"] > rows[0]["bend_deg"] + 10  # farther scale: reached at a larger bend
+    assert m["max_error_n"] <= 0.25 and m["rms_error_n"] <= m["max_error_n"]
+    for f in ("report.md", "estimation-accuracy.png", "estimation-accuracy.csv"):
+        assert (out / f).exists(), f
