@@ -1,0 +1,590 @@
+"""recorder: every stream of one hand into Rerun (an .rrd file, a spawned or a running viewer).
+
+Only this process logs to Rerun. Zenoh's callback does the least it can: copy
+the payload and append `(key, bytes, recv_ns)` to a bounded deque (counting
+`received`, and `dropped` when the deque is full). A worker thread decodes
+(contract classes: full validation), appends rows to per-stream column buffers
+(streams.py) and, every tick (100 ms with a live viewer, 1 s for a file only, or
+early when `max_rows` rows are pending), turns each stream into one Arrow batch.
+A live viewer gets the batches every 100 ms; the file gets them concatenated into
+5 s chunks (fewer chunks: about 5 MB per minute at 60 Hz instead of about 55).
+One `send_record_batch` per stream and send. Events (mode changes,
+contacts, controller events and faults, rejected commands, link changes, sim
+outcomes, services up/down) go to `rr.TextLog` entities; bad payloads become an
+ERROR entry under `bus/errors` and are counted, never fatal.
+
+SIGTERM/SIGINT: stop subscribing, drain the deque, flush, `disconnect()` the
+recording so the file gets its footer (`rerun rrd verify` passes).
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import os
+import shutil
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+
+from softhand.bus import Node
+from softhand.contract import (FINGERS, BoardStatus, ContractError, FingerCmd, FingerControl, FingerDuty,
+                               FingerState, SensorFrame, ServiceStatus, SimAction, SimScene, SimTruth)
+
+from .blueprint import default_blueprint
+from .streams import BUS_ERRORS, TIME, all_streams, series_style
+
+log = logging.getLogger("recorder")
+
+APP_ID = "softhand"
+DEFAULT_FLUSH_S = 0.1  # live viewers (--spawn, --connect) get new rows every 100 ms
+DEFAULT_FILE_FLUSH_S = 5.0  # the .rrd file gets them in bigger chunks: ~10x smaller files (decision 0005)
+MAX_TICK_S = 1.0  # rows leave the Python buffers (as Arrow batches) at least this often
+POLL_S = 0.02  # the worker drains the queue this often between ticks
+DEFAULT_MAX_ROWS = 4096  # rows in the Python buffers (all streams) that force an early tick
+OUTPUT_MAX_ROWS = 32768  # rows waiting in an output that force an early send
+DEFAULT_MAX_QUEUE = 200_000  # samples waiting for the worker before the callback drops
+MAX_ERROR_ENTRIES_PER_FLUSH = 50
+
+
+def rerun_executable() -> str | None:
+    """The `rerun` CLI/viewer of this environment (next to python), else on PATH."""
+    cand = Path(sys.executable).parent / "rerun"
+    if cand.exists():
+        return str(cand)
+    return shutil.which("rerun")
+
+
+class Output:
+    """One RecordingStream and how often it gets rows. Batches wait here between its flushes."""
+
+    def __init__(self, name: str, rec: rr.RecordingStream, flush_s: float):
+        self.name, self.rec, self.flush_s = name, rec, flush_s
+        self.batches: dict[str, list[pa.RecordBatch]] = {}
+        self.texts: dict[str, tuple[list, list, list]] = {}
+        self.rows = 0
+        self.next_due = time.monotonic() + flush_s
+
+    def add(self, stream: str, batch: pa.RecordBatch) -> None:
+        self.batches.setdefault(stream, []).append(batch)
+        self.rows += batch.num_rows
+
+    def add_text(self, entity: str, ts: list, texts: list, levels: list) -> None:
+        t, x, lv = self.texts.setdefault(entity, ([], [], []))
+        t.extend(ts)
+        x.extend(texts)
+        lv.extend(levels)
+
+    def send(self) -> int:
+        """Everything pending to Rerun; returns the number of send errors."""
+        errors = 0
+        for name, bs in self.batches.items():
+            if not bs:
+                continue
+            try:
+                self.rec.send_record_batch(bs[0] if len(bs) == 1 else pa.concat_batches(bs))
+            except Exception as e:
+                errors += 1
+                log.error("%s: sending %s failed: %s", self.name, name, e)
+        self.batches.clear()
+        for ent, (ts, texts, levels) in self.texts.items():
+            if not ts:
+                continue
+            try:
+                self.rec.send_columns(ent, indexes=[rr.TimeColumn(TIME, timestamp=np.array(ts, dtype="datetime64[ns]"))],
+                                      columns=rr.TextLog.columns(text=texts, level=levels))
+            except Exception as e:
+                errors += 1
+                log.error("%s: sending text %s failed: %s", self.name, ent, e)
+        self.texts.clear()
+        self.rows = 0
+        self.next_due = time.monotonic() + self.flush_s
+        return errors
+
+
+class Recorder:
+    """Bus -> Rerun for one hand. `start()`, then `stop()` (drains, flushes, closes)."""
+
+    def __init__(self, node: Node, outputs: list[Output], max_rows: int = DEFAULT_MAX_ROWS,
+                 max_queue: int = DEFAULT_MAX_QUEUE, tick_s: float | None = None):
+        self.node = node
+        self.outputs = list(outputs)
+        # the tick: rows become Arrow batches and go to the outputs (each sends at its own pace)
+        self.flush_s = tick_s or min([MAX_TICK_S] + [o.flush_s for o in outputs])
+        self.max_rows = max_rows
+        self.max_queue = max_queue
+        self.prefix = node.keys.prefix + "/"
+        self.q: collections.deque = collections.deque()
+        self._qlock = threading.Lock()
+        self.popped = 0  # taken off the queue by the worker (received = popped + queued + dropped)
+        self.dropped = 0
+        self.logged = 0
+        self.bad_msgs = 0
+        self.unknown = 0
+        self.log_errors = 0
+        self.flushes = 0
+        self.queue_max = 0
+        self.sensor_seq_gaps = 0  # frames missing between consecutive board/sensors seqs (lost upstream)
+        self._last_seq: int | None = None
+        self._pending_msgs = 0
+        self.streams = all_streams()
+        self.texts: dict[str, tuple[list, list, list]] = {}
+        self._errors_this_flush = 0
+        self._errors_suppressed = 0
+        # event tracking (log on change only)
+        self._mode: dict[int, str] = {}
+        self._contact: dict[int, bool] = {}
+        self._event: dict[int, str] = {}
+        self._fault: dict[int, str] = {}
+        self._rejected: dict[int, int] = {}
+        self._link: str | None = None
+        self._board_trips = 0
+        self._sim_flags: dict[str, bool] = {}
+        self._svc_state: dict[str, str] = {}
+        self._unknown_keys: set[str] = set()
+        self._stop = threading.Event()
+        self._worker = threading.Thread(target=self._run, name="recorder-worker", daemon=True)
+        self._subs: list = []
+        self.live_close_pending = False
+
+    # ------------------------------------------------------------ Zenoh side (cheap)
+    def on_sample(self, sample) -> None:
+        # Zenoh's thread: no lock, no decoding. deque.append is atomic; only this callback writes `dropped`.
+        if len(self.q) >= self.max_queue:
+            self.dropped += 1
+            return
+        self.q.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    def on_alive(self, sample) -> None:
+        import zenoh
+
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        up = sample.kind == zenoh.SampleKind.PUT
+        self.q.append(("\0alive", (name, up), time.time_ns()))
+
+    # ------------------------------------------------------------ lifetime
+    def start(self) -> "Recorder":
+        self._log_static()
+        self._worker.start()
+        self._subs.append(self.node.session.declare_subscriber(self.node.keys.all, self.on_sample))
+        self._subs.append(self.node.session.liveliness().declare_subscriber(
+            self.node.keys.alive_all, self.on_alive, history=True))
+        return self
+
+    def attach(self, out: Output) -> None:
+        """Add an output while recording (a live viewer that took a while to connect)."""
+        self._log_static_to(out)
+        self.outputs = self.outputs + [out]  # the worker reads the list; replace, never mutate
+
+    def stop(self, timeout_s: float = 3.0) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+        self._stop.set()
+        self._worker.join(timeout_s)
+        if self._worker.is_alive():
+            log.warning("worker did not finish draining in %.1f s", timeout_s)
+        # the file first: its footer must be written even if a live viewer is slow or gone
+        for o in sorted(self.outputs, key=lambda o: o.name != "file"):
+            if o.name == "file":
+                self._close(o, 5.0)
+            else:  # a viewer that went away can block for seconds: never let it hold the shutdown
+                th = threading.Thread(target=self._close, args=(o, 1.0), daemon=True)
+                th.start()
+                th.join(1.5)
+                self.live_close_pending |= th.is_alive()
+
+    @staticmethod
+    def _close(o: Output, timeout_s: float) -> None:
+        try:
+            o.send()
+            o.rec.flush(timeout_sec=timeout_s)
+            o.rec.disconnect()
+        except Exception as e:
+            log.warning("%s: flush failed: %s", o.name, e)
+
+    def counters(self) -> dict[str, int]:
+        with self._qlock:
+            dropped = self.dropped
+            queued = len(self.q)
+            return {"received": self.popped + queued + dropped, "logged": self.logged, "dropped": dropped,
+                    "bad_msgs": self.bad_msgs, "unknown": self.unknown, "log_errors": self.log_errors,
+                    "queue": queued, "queue_max": self.queue_max, "flushes": self.flushes,
+                    "sensor_seq_gaps": self.sensor_seq_gaps}
+
+    # ------------------------------------------------------------ worker
+    def _run(self) -> None:
+        next_flush = time.monotonic() + self.flush_s
+        while True:
+            stopping = self._stop.is_set()
+            n = 0
+            depth = len(self.q)
+            if depth > self.queue_max:
+                self.queue_max = depth
+            while self.q and n < 20000:
+                key, payload, recv_ns = self.q.popleft()
+                n += 1
+                self.popped += 1  # only this thread writes it
+                try:
+                    self._route(key, payload, recv_ns)
+                except Exception as e:  # a bug here must not stop the recording
+                    self.log_errors += 1
+                    self._error(recv_ns, f"{key}: recorder could not log this message: {type(e).__name__}: {e}")
+                    log.exception("routing %s failed", key)
+                if not n & 255 and self._pending_rows() >= self.max_rows:
+                    break
+            now = time.monotonic()
+            if now >= next_flush or self._pending_rows() >= self.max_rows or (stopping and not self.q):
+                self.flush(final=stopping and not self.q)
+                next_flush = now + self.flush_s
+            if stopping and not self.q:
+                return
+            if not self.q:
+                time.sleep(min(POLL_S, max(0.0, next_flush - time.monotonic())))
+
+    def _pending_rows(self) -> int:
+        return sum(len(s) for s in self.streams.values())
+
+    def flush(self, final: bool = False) -> None:
+        """Turn the buffered rows into one batch per stream, hand them to every output, send the due ones."""
+        outputs = self.outputs
+        if not outputs and not final:
+            return  # a live viewer is still connecting: keep the rows until it is there
+        built = []
+        for s in self.streams.values():
+            if not len(s):
+                continue
+            try:
+                built.append((s.name, s.batch()))
+            except Exception as e:
+                self.log_errors += 1
+                log.error("building %s (%d rows) failed: %s", s.name, len(s), e)
+            s.clear()
+        if self._errors_suppressed:
+            self._text(BUS_ERRORS, time.time_ns(), f"{self._errors_suppressed} more bad messages in this flush "
+                       "(not logged one by one)", "ERROR")
+            self._errors_suppressed = 0
+        self._errors_this_flush = 0
+        now = time.monotonic()
+        for o in outputs:
+            for name, b in built:
+                o.add(name, b)
+            for ent, (ts, texts, levels) in self.texts.items():
+                if ts:
+                    o.add_text(ent, ts, texts, levels)
+            if final or now >= o.next_due or o.rows >= OUTPUT_MAX_ROWS:
+                self.log_errors += o.send()
+        for ts, texts, levels in self.texts.values():
+            ts.clear()
+            texts.clear()
+            levels.clear()
+        with self._qlock:
+            self.logged += self._pending_msgs  # rows built and queued for every output
+        self._pending_msgs = 0
+        self.flushes += 1
+
+    # ------------------------------------------------------------ routing
+    def _text(self, entity: str, t_ns: int, text: str, level: str = "INFO") -> None:
+        ts, texts, levels = self.texts.setdefault(entity, ([], [], []))
+        ts.append(t_ns)
+        texts.append(text)
+        levels.append(level)
+
+    def _error(self, t_ns: int, text: str) -> None:
+        if self._errors_this_flush >= MAX_ERROR_ENTRIES_PER_FLUSH:
+            self._errors_suppressed += 1
+            return
+        self._errors_this_flush += 1
+        self._text(BUS_ERRORS, t_ns, text, "ERROR")
+
+    def _route(self, key: str, payload, recv_ns: int) -> None:
+        if key == "\0alive":  # a liveliness sample: recorded as a text entry
+            name, up = payload
+            self._text("services/events", recv_ns, f"{name} {'up' if up else 'down'}",
+                       "INFO" if up else "WARN")
+            self._pending_msgs += 1
+            return
+        if not key.startswith(self.prefix):
+            return self._unknown(key, recv_ns)
+        rest = key[len(self.prefix):].split("/")
+        try:
+            handled = self._dispatch(rest, payload, recv_ns)
+        except ContractError as e:
+            with self._qlock:
+                self.bad_msgs += 1
+            self._error(recv_ns, f"bad message on {key} ({len(payload)} bytes): {e}")
+            self.node.rlog(logging.WARNING, "bad:" + key, f"bad message on {key}: {e}")
+            return
+        if handled:
+            self._pending_msgs += 1
+        else:
+            self._unknown(key, recv_ns)
+
+    def _unknown(self, key: str, recv_ns: int) -> None:
+        with self._qlock:
+            self.unknown += 1
+        if key not in self._unknown_keys and len(self._unknown_keys) < 1000:
+            self._unknown_keys.add(key)
+            self._text("bus/unknown", recv_ns, f"messages on {key} are not part of the contract; not recorded", "WARN")
+
+    def _dispatch(self, rest: list[str], payload, recv_ns: int) -> bool:
+        head = rest[0]
+        if head == "board" and len(rest) == 2:
+            if rest[1] == "sensors":
+                m = SensorFrame.decode(payload)
+                self.streams["sensors"].append(m.t_ns, m.seq, m)
+                if self._last_seq is not None and m.seq > self._last_seq + 1:
+                    self.sensor_seq_gaps += m.seq - self._last_seq - 1
+                self._last_seq = m.seq
+                return True
+            if rest[1] == "status":
+                m = BoardStatus.decode(payload)
+                self.streams["board_status"].append(m.t_ns, None, m)
+                self._board_events(m)
+                return True
+            return False
+        if head == "finger" and len(rest) == 3 and rest[1].isdigit() and int(rest[1]) in FINGERS:
+            i, leaf = int(rest[1]), rest[2]
+            if leaf == "state":
+                m = FingerState.decode(payload)
+                self._check_finger(m, i)
+                self.streams[f"state/{i}"].append(m.t_ns, m.seq, m)
+                if self._contact.get(i) != m.contact:
+                    if i in self._contact or m.contact:
+                        self._text(f"finger/{i}/events", m.t_ns,
+                                   f"contact {'on' if m.contact else 'off'} (F={m.force_contact_n:.2f} N, "
+                                   f"bend {m.bend_deg:.1f} deg, seq {m.seq})")
+                    self._contact[i] = m.contact
+                return True
+            if leaf == "duty":
+                m = FingerDuty.decode(payload)
+                self._check_finger(m, i)
+                self.streams[f"duty/{i}"].append(m.t_ns, m.seq, m)
+                if i not in self._event:  # no control stream seen yet: track the mode from duty
+                    self._mode_change(i, m.mode, m.t_ns, m.seq)
+                return True
+            if leaf == "control":
+                m = FingerControl.decode(payload)
+                self._check_finger(m, i)
+                self.streams[f"control/{i}"].append(m.t_ns, m.seq, m)
+                self._control_events(i, m)
+                return True
+            if leaf == "cmd":
+                m = FingerCmd.decode(payload)
+                what = {"force": f"force {m.target_n} N", "approach": f"approach {m.target_n} N",
+                        "duty": f"duty {m.duty_pct} %"}.get(m.mode, m.mode)
+                gains = "".join(f" {k}={getattr(m, k)}" for k in ("kp", "ki") if getattr(m, k) is not None)
+                self._text(f"finger/{i}/events", recv_ns, f"cmd: {what}{gains}" + (f" from {m.source}" if m.source else ""))
+                return True
+            return False
+        if head == "sim" and len(rest) == 2:
+            if rest[1] == "truth":
+                m = SimTruth.decode(payload)
+                self.streams["truth"].append(m.t_ns, None, m)
+                self._sim_events(m)
+                return True
+            if rest[1] == "scene":
+                m = SimScene.decode(payload)
+                self._text("sim/events", recv_ns, f"scene {m.scene_id}: object {m.object}"
+                           + (f" at {m.distance_mm} mm" if m.distance_mm else "")
+                           + (f" (trial seed {m.trial_seed})" if m.trial_seed is not None else ""))
+                return True
+            if rest[1] == "action":
+                m = SimAction.decode(payload)
+                self._text("sim/events", recv_ns, f"action {m.action} (height {m.height_m} m, shake {m.shake_s} s)")
+                return True
+            return False
+        if head == "status" and len(rest) == 2:
+            m = ServiceStatus.decode(payload)
+            if self._svc_state.get(m.service) != m.state:
+                self._svc_state[m.service] = m.state
+                self._text("services/events", m.t_ns, f"{m.service}: {m.state}")
+            return True
+        if head == "calibration":
+            return True  # queryable replies; nothing to plot
+        return False
+
+    @staticmethod
+    def _check_finger(m, i: int) -> None:
+        if m.finger != i:
+            raise ContractError(f"finger field {m.finger} does not match the key's finger {i}")
+
+    def _mode_change(self, i: int, mode: str, t_ns: int, seq: int) -> None:
+        old = self._mode.get(i)
+        if old != mode:
+            self._mode[i] = mode
+            self._text(f"finger/{i}/events", t_ns, f"mode {old or '-'} -> {mode} (seq {seq})")
+
+    def _control_events(self, i: int, m: FingerControl) -> None:
+        ev = f"finger/{i}/events"
+        self._mode_change(i, m.mode, m.t_ns, m.seq)
+        if m.event and m.event != self._event.get(i):
+            self._text(ev, m.t_ns, f"event: {m.event}")
+        self._event[i] = m.event
+        if m.fault != self._fault.get(i, ""):
+            if m.fault:
+                self._text(ev, m.t_ns, f"FAULT: {m.fault}", "ERROR")
+            else:
+                self._text(ev, m.t_ns, "fault cleared", "INFO")
+        self._fault[i] = m.fault
+        prev = self._rejected.get(i)
+        if prev is not None and m.cmds_rejected > prev:
+            self._text(ev, m.t_ns, f"command rejected ({m.cmds_rejected - prev} new, {m.cmds_rejected} total)"
+                       + (f": {m.event}" if m.event else ""), "WARN")
+        self._rejected[i] = m.cmds_rejected
+
+    def _board_events(self, m: BoardStatus) -> None:
+        if m.link != self._link:
+            level = "INFO" if m.link == "up" else "WARN"
+            extra = f" ({m.port}, firmware {m.firmware or '?'})" if m.link == "up" else (
+                f": {m.last_error}" if m.last_error else "")
+            self._text("board/events", m.t_ns, f"link {self._link or '-'} -> {m.link}{extra}", level)
+            self._link = m.link
+        if m.board_watchdog_trips > self._board_trips:
+            self._text("board/events", m.t_ns, f"board watchdog vented the valves ({m.board_watchdog_trips} trips)",
+                       "WARN")
+        self._board_trips = m.board_watchdog_trips
+
+    def _sim_events(self, m: SimTruth) -> None:
+        for flag in ("deformed", "broken", "dropped", "lifted", "shaking"):
+            v = getattr(m, flag)
+            if self._sim_flags.get(flag, False) != v:
+                self._sim_flags[flag] = v
+                if v or flag in ("lifted", "shaking"):
+                    self._text("sim/events", m.t_ns, f"{m.object}: {flag if v else 'not ' + flag}",
+                               "WARN" if flag in ("deformed", "broken", "dropped") else "INFO")
+
+    def _log_static(self) -> None:
+        for o in self.outputs:
+            self._log_static_to(o)
+
+    @staticmethod
+    def _log_static_to(o: Output) -> None:
+        for ent, (names, colors) in series_style().items():
+            arch = rr.SeriesLines(names=names, colors=colors) if colors else rr.SeriesLines(names=names)
+            o.rec.log(ent, arch, static=True)
+
+
+# ------------------------------------------------------------ sinks
+
+
+class Sinks:
+    """Where the recording goes: the file output (synchronous) and live viewers (attached in the background).
+
+    The file and the live viewers are two RecordingStreams with one recording id: the viewer
+    gets rows every `flush_s`, the file in `file_flush_s` chunks (fewer, bigger chunks). Setting
+    up a gRPC sink blocks about 5 s when nobody listens, so live outputs are attached from a
+    thread once the recorder already records to the file.
+    """
+
+    def __init__(self, args, hand_id: str, flush_s: float = DEFAULT_FLUSH_S,
+                 file_flush_s: float = DEFAULT_FILE_FLUSH_S):
+        self.rec_id = str(uuid.uuid4())
+        self.name = f"softhand {hand_id} {time.strftime('%Y-%m-%d %H:%M:%S')}"
+        self.flush_s, self.file_flush_s = flush_s, file_flush_s
+        self.path = getattr(args, "record", None)
+        self.spawn = bool(getattr(args, "spawn", False))
+        self.url = getattr(args, "connect", None)
+        if not self.path and not self.spawn and not self.url:
+            self.path = str(Path("recordings") / f"{hand_id}-{time.strftime('%Y%m%d-%H%M%S')}.rrd")
+            log.info("no --record/--spawn/--connect given: recording to %s", self.path)
+        self.where: list[str] = []
+
+    @property
+    def live(self) -> bool:
+        return self.spawn or bool(self.url)
+
+    def tick_s(self) -> float:
+        return min(MAX_TICK_S, self.flush_s if self.live else self.file_flush_s)
+
+    def _stream(self, sinks) -> rr.RecordingStream:
+        rec = rr.RecordingStream(APP_ID, recording_id=self.rec_id)
+        rec.set_sinks(*sinks, default_blueprint=default_blueprint())
+        rec.send_recording_name(self.name)
+        return rec
+
+    def file_output(self) -> Output | None:
+        if not self.path:
+            return None
+        Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+        self.where.append(f"file {self.path}")
+        return Output("file", self._stream([rr.FileSink(str(self.path))]), self.file_flush_s)
+
+    def live_output(self) -> Output | None:
+        sinks = []
+        if self.spawn:
+            port = int(os.environ.get("SOFTHAND_RERUN_PORT", "9876"))
+            try:
+                rr.RecordingStream(APP_ID).spawn(port=port, connect=False, executable_path=rerun_executable())
+                sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
+                self.where.append(f"spawned viewer on port {port}")
+            except Exception as e:
+                log.error("could not spawn a Rerun viewer (%s); use --record FILE and `softhand view FILE`", e)
+        if self.url:
+            sinks.append(rr.GrpcSink(self.url))
+            self.where.append(f"viewer at {self.url}")
+        return Output("live", self._stream(sinks), self.flush_s) if sinks else None
+
+
+def main(args) -> int:
+    from softhand.cli import hand_config
+
+    cfg = hand_config(args)
+    flush_s = float(os.environ.get("SOFTHAND_RECORDER_FLUSH_MS", DEFAULT_FLUSH_S * 1000)) / 1000.0
+    file_flush_s = float(os.environ.get("SOFTHAND_RECORDER_FILE_FLUSH_MS", DEFAULT_FILE_FLUSH_S * 1000)) / 1000.0
+    node = Node("recorder", cfg.hand.id, args.endpoint, args.zenoh_config)
+    attacher = None
+    try:
+        sinks = Sinks(args, cfg.hand.id, flush_s, file_flush_s)
+        f = sinks.file_output()
+        recorder = Recorder(node, [f] if f else [], tick_s=sinks.tick_s()).start()
+        if sinks.live:
+            def attach():
+                out = sinks.live_output()
+                if out is not None:
+                    recorder.attach(out)
+                    log.info("streaming to %s", sinks.where[-1])
+                    node.info["sinks"] = "; ".join(sinks.where)
+                elif f is None:
+                    log.error("no viewer and no file: nothing is being recorded")
+                    node.stop.set()
+            attacher = threading.Thread(target=attach, name="recorder-live", daemon=True)
+            attacher.start()
+        node.info.update({"sinks": "; ".join(sinks.where), "flush_ms": int(recorder.flush_s * 1000),
+                          "file_flush_ms": int(file_flush_s * 1000)})
+        node.state = "running"
+        log.info("recording softhand/%s/** to %s", cfg.hand.id,
+                 ", ".join(sinks.where) or "a live viewer (connecting)")
+        try:
+            while True:
+                with node._lock:
+                    node.counters.update(recorder.counters())
+                node.publish_status(force=False)
+                if node.stop.wait(0.2):
+                    break
+        finally:
+            node.state = "stopping"
+            recorder.stop()
+            c = recorder.counters()
+            with node._lock:
+                node.counters.update(c)
+            log.info("stopped: received %d, logged %d, dropped %d, bad %d, unknown %d",
+                     c["received"], c["logged"], c["dropped"], c["bad_msgs"], c["unknown"])
+    finally:
+        node.close()
+    if attacher is not None and (attacher.is_alive() or recorder.live_close_pending):
+        # a viewer that is gone keeps Rerun's gRPC client retrying for ~5 s at exit; the file is
+        # already complete (footer written) and the session closed, so do not wait for it
+        log.warning("live viewer did not close in time; exiting without waiting for it")
+        logging.shutdown()
+        os._exit(0)
+    return 0
