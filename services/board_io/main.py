@@ -20,7 +20,7 @@ import time
 import msgpack
 
 from softhand import protocol as p
-from softhand.bus import Node
+from softhand.bus import LatencyLog, Node
 from softhand.contract import SCHEMA_VERSION, BoardStatus, ContractError, FingerDuty
 
 from .hardware import LINK_ERRORS, BoardHardware, LinkError, SeqUnwrapper, resolve_port
@@ -65,6 +65,9 @@ class BoardIo:
         self.unwrap = SeqUnwrapper()
         self.lat_sensor = LatencyStats()  # serial write - t_ns of the sensor frame the duty answers
         self.lat_pub = LatencyStats()  # serial write - t_pub_ns (one bus hop)
+        # raw samples for tools/bench_latency.py (env SOFTHAND_LATENCY_LOG; None = off)
+        self.lat_log = LatencyLog.from_env("", ("seq", "t_ns", "t_write_ns", "finger", "t_pub_ns", "t_recv_ns"))
+        self.sens_log = LatencyLog.from_env(".sensors", ("seq", "t_ns", "t_put_ns"))
         self._p2k = _pressure_fn()
         self._circuits = [cfg.fingers[i].pressure for i in range(1, self.n + 1)]
 
@@ -101,6 +104,7 @@ class BoardIo:
 
     # ============================================================ bus -> board
     def _on_duty(self, sample) -> None:
+        t_recv = time.time_ns()
         finger = self.keys.finger_of(str(sample.key_expr))
         msg = FingerDuty.decode(sample.payload.to_bytes())  # ContractError -> node.bad_input
         if finger is None or msg.finger != finger:
@@ -111,6 +115,8 @@ class BoardIo:
             return
         if self._write_duties(force=True):
             now = time.time_ns()
+            if self.lat_log is not None:
+                self.lat_log.add(msg.seq, msg.t_ns, now, finger, msg.t_pub_ns, t_recv)
             lat = now - msg.t_ns
             if 0 < lat < 10_000_000_000:
                 self.lat_sensor.add(lat)
@@ -241,6 +247,8 @@ class BoardIo:
             self.node.count("publish_errors")
             return
         self.sensor_frames += 1
+        if self.sens_log is not None:
+            self.sens_log.add(seq, t_ns, time.time_ns())
 
     # ============================================================ status
     def board_status_msg(self) -> BoardStatus:
@@ -347,6 +355,9 @@ class BoardIo:
             except Exception:
                 pass
             self.node.close()
+            for lg in (self.lat_log, self.sens_log):
+                if lg is not None:
+                    lg.close()
             log.info("stopped: valves vented")
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import time
 
-from softhand.bus import Node
+from softhand.bus import LatencyLog, Node
 from softhand.contract import FINGERS, SensorFrame
 
 from .core import Estimator
@@ -47,15 +47,32 @@ class ForceEstimatorService:
         self.pubs = {}
         self.queryables = []
         self.sub = None
+        # raw stage timestamps for tools/bench_latency.py (env SOFTHAND_LATENCY_LOG; None = off)
+        self.lat_log = LatencyLog.from_env(".estimator", ("seq", "t_ns", "t_recv_ns", "t_decoded_ns",
+                                                           "t_computed_ns", "t_pub1_ns", "t_pub2_ns", "t_pub3_ns"))
 
     # --------------------------------------------------------------- hot path
     def on_frame(self, sample) -> None:
         t0 = time.perf_counter_ns()
         c0 = time.thread_time_ns()
+        lg = self.lat_log
+        if lg is not None:
+            tw0 = time.time_ns()
         frame = SensorFrame.decode(sample.payload.to_bytes())  # ContractError -> node.bad_input
         pubs = self.pubs
-        for st in self.est.step(frame):
-            pubs[st.finger].put(st.encode())
+        if lg is None:
+            for st in self.est.step(frame):
+                pubs[st.finger].put(st.encode())
+        else:
+            tw1 = time.time_ns()
+            states = self.est.step(frame)
+            tw2 = time.time_ns()
+            tp = []
+            for st in states:
+                pubs[st.finger].put(st.encode())
+                tp.append(time.time_ns())
+            tp += [0] * (3 - len(tp))
+            lg.add(frame.seq, frame.t_ns, tw0, tw1, tw2, *tp[:3])
         dt = time.perf_counter_ns() - t0
         self._cpu_sum_ns += time.thread_time_ns() - c0
         self._t_sum_ns += dt
@@ -149,6 +166,8 @@ class ForceEstimatorService:
         return 0
 
     def close(self) -> None:
+        if self.lat_log is not None:
+            self.lat_log.close()
         for obj in [self.sub, *self.queryables]:
             try:
                 if obj is not None:

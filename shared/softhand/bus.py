@@ -37,6 +37,22 @@ def default_endpoint() -> str:
     return os.environ.get("SOFTHAND_ENDPOINT") or DEFAULT_ENDPOINT
 
 
+BUS_MODES = ("client", "peer")
+
+
+def bus_mode() -> str:
+    """How services join the bus: `client` of the router (default) or `peer` (env SOFTHAND_BUS_MODE).
+
+    peer: each service also listens on its own loopback port and links directly to the
+    peers it learns of by gossip through the router (deploy/zenoh/peer.json5); one TCP
+    hop per message instead of two. docs/decisions/0007-latency.md has the measurements.
+    """
+    m = (os.environ.get("SOFTHAND_BUS_MODE") or "client").strip().lower()
+    if m not in BUS_MODES:
+        raise ValueError(f"SOFTHAND_BUS_MODE={m!r}: expected one of {', '.join(BUS_MODES)}")
+    return m
+
+
 def make_config(endpoint: str | None = None, mode: str = "client", config_file: str | None = None) -> zenoh.Config:
     """A Zenoh config from deploy/zenoh (or `config_file`), endpoint overridden.
 
@@ -44,13 +60,19 @@ def make_config(endpoint: str | None = None, mode: str = "client", config_file: 
     never send discovery traffic off loopback.
     """
     endpoint = endpoint or default_endpoint()
-    path = Path(config_file) if config_file else ZENOH_DIR / ("router.json5" if mode == "router" else "service.json5")
+    default_file = {"router": "router.json5", "peer": "peer.json5"}.get(mode, "service.json5")
+    path = Path(config_file) if config_file else ZENOH_DIR / default_file
     if path.exists():
         cfg = zenoh.Config.from_file(str(path))
     else:
         cfg = zenoh.Config.from_json5(_FALLBACK["router" if mode == "router" else "client"])
+        if mode == "peer":
+            cfg.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+            cfg.insert_json5("scouting/gossip", '{enabled: true, multihop: false}')
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", "false")
+    if mode == "router" and bus_mode() == "peer":
+        cfg.insert_json5("scouting/gossip/enabled", "true")  # tell peers each other's listeners
     if config_file is None or endpoint != DEFAULT_ENDPOINT:
         key = "listen/endpoints" if mode == "router" else "connect/endpoints"
         cfg.insert_json5(key, json.dumps([endpoint]))
@@ -69,7 +91,7 @@ def open_session(endpoint: str | None = None, mode: str = "client", config_file:
         try:
             return zenoh.open(make_config(endpoint, mode, config_file))
         except zenoh.ZError as e:
-            if mode != "client" or deadline is not None and time.monotonic() + delay > deadline:
+            if mode == "router" or deadline is not None and time.monotonic() + delay > deadline:
                 raise ConnectionError(f"cannot reach the softhand router at {endpoint or default_endpoint()}: {e}") from None
             time.sleep(delay)
             delay = min(delay * 2, 0.5)
@@ -143,7 +165,7 @@ class Node:
         warned = False
         while True:
             try:
-                return open_session(self.endpoint, "client", zenoh_config, wait_s=1.0)
+                return open_session(self.endpoint, bus_mode(), zenoh_config, wait_s=1.0)
             except ConnectionError as e:
                 if self.stop:
                     raise
@@ -255,3 +277,73 @@ def wait_for_services(session: zenoh.Session, keys: Keys, names, timeout_s: floa
         if not missing or time.monotonic() >= deadline:
             return missing
         time.sleep(0.1)
+
+
+class LatencyLog:
+    """Raw per-message timestamps for the benchmarks (tools/bench_latency.py), off by default.
+
+    Enabled by the environment: `SOFTHAND_LATENCY_LOG=PATH` makes each service that
+    supports it append fixed-size rows of little-endian int64 to `PATH` + `suffix`
+    (board-io: `PATH` itself for its duty writes, `PATH.sensors` for its sensor
+    publishes; force-estimator: `PATH.estimator`). Rows are kept in memory and
+    written when 1 MB has gathered and on `close()` (the services call it on exit),
+    so the hot path costs one `struct.pack_into`-sized append.
+    """
+
+    ENV = "SOFTHAND_LATENCY_LOG"
+
+    def __init__(self, path: str, fields: tuple[str, ...]):
+        import struct
+
+        self.path = path
+        self.fields = fields
+        self._st = struct.Struct("<" + "q" * len(fields))
+        self._buf = bytearray()
+        self._lock = threading.Lock()
+        self.rows = 0
+        with open(path, "wb") as f:  # a fresh file per process start
+            f.write(("#softhand-latency-log v1 " + ",".join(fields) + "\n").encode())
+
+    @classmethod
+    def from_env(cls, suffix: str, fields: tuple[str, ...]) -> "LatencyLog | None":
+        base = os.environ.get(cls.ENV)
+        if not base:
+            return None
+        try:
+            return cls(base + suffix, fields)
+        except OSError as e:
+            log.warning("latency log %s%s: %s (disabled)", base, suffix, e)
+            return None
+
+    def add(self, *row: int) -> None:
+        with self._lock:
+            self._buf += self._st.pack(*row)
+            self.rows += 1
+            if len(self._buf) >= 1 << 20:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        if self._buf:
+            with open(self.path, "ab") as f:
+                f.write(self._buf)
+            self._buf.clear()
+
+    def close(self) -> None:
+        with self._lock:
+            try:
+                self._flush_locked()
+            except OSError as e:
+                log.warning("latency log %s: %s", self.path, e)
+
+
+def read_latency_log(path: str):
+    """(fields, rows as a list of tuples) of a file written by LatencyLog."""
+    import struct
+
+    with open(path, "rb") as f:
+        data = f.read()
+    head, _, body = data.partition(b"\n")
+    fields = tuple(head.decode().split(" ", 2)[2].split(","))
+    st = struct.Struct("<" + "q" * len(fields))
+    n = len(body) // st.size
+    return fields, [st.unpack_from(body, i * st.size) for i in range(n)]

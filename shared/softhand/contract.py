@@ -10,6 +10,7 @@ docs/bus.md documents the same schema for clients in other languages.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
@@ -194,29 +195,132 @@ def unpack(data: bytes | bytearray | memoryview) -> dict:
     return obj
 
 
+def _compile(name: str, spec: F):
+    """A checker for one field: a fast path for the common, valid case; anything else
+    goes through `_check`, which accepts and rejects exactly as before (same errors).
+
+    The fast paths only accept what `_check` accepts with the same result: exact
+    `int` / `float` / `bool` / `str` / `list` types (what msgpack decodes to), bounds
+    compared directly (NaN fails every comparison, and every bound is finite so
+    +-inf fails too)."""
+    k, lo, hi, opt = spec.kind, spec.lo, spec.hi, spec.optional
+    slow = _check
+
+    def finite_bounds():
+        return lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi)
+
+    if k == "int" and finite_bounds():
+        def chk(v):
+            if type(v) is int and lo <= v <= hi:
+                return v
+            return slow(name, v, spec)
+    elif k == "float" and finite_bounds():
+        def chk(v):
+            if type(v) is float and lo <= v <= hi:
+                return v
+            return slow(name, v, spec)
+    elif k == "bool":
+        def chk(v):
+            if v is True or v is False:
+                return v
+            return slow(name, v, spec)
+    elif k == "str":
+        choices = frozenset(spec.choices) if spec.choices is not None else None
+        max_len = spec.max_len
+        if choices is not None and all(len(c) <= max_len for c in choices):
+            def chk(v):
+                if type(v) is str and v in choices:
+                    return v
+                return slow(name, v, spec)
+        elif choices is None:
+            def chk(v):
+                if type(v) is str and len(v) <= max_len:
+                    return v
+                return slow(name, v, spec)
+        else:
+            def chk(v):
+                return slow(name, v, spec)
+    elif k in ("ints", "floats") and finite_bounds():
+        et = int if k == "ints" else float
+        length = spec.length
+        max_len = spec.max_len
+
+        def chk(v):
+            if type(v) is list and (len(v) == length if length is not None else len(v) <= max_len):
+                for x in v:
+                    if type(x) is not et or not lo <= x <= hi:
+                        break
+                else:
+                    return list(v)
+            return slow(name, v, spec)
+    else:
+        def chk(v):
+            return slow(name, v, spec)
+    if opt:
+        inner = chk
+
+        def chk(v):  # noqa: F811
+            return None if v is None else inner(v)
+    return chk
+
+
+_tls = threading.local()
+
+
+def _packb(obj) -> bytes:
+    """msgpack.packb(obj, use_bin_type=True) with one Packer per thread (no per-call setup)."""
+    p = getattr(_tls, "packer", None)
+    if p is None:
+        p = _tls.packer = msgpack.Packer(use_bin_type=True)
+    return p.pack(obj)
+
+
 class Message:
     """Base: subclasses are dataclasses with a SPEC of field name -> F."""
 
     SPEC: ClassVar[dict[str, F]] = {}
+    # filled on first use per class (after @dataclass ran): field names, compiled checkers,
+    # and whether SPEC lists exactly the fields in order (then the constructor is positional)
+    _names: ClassVar[tuple[str, ...] | None] = None
+    _checkers: ClassVar[tuple | None] = None
+    _positional: ClassVar[bool] = False
+
+    @classmethod
+    def _prepare(cls) -> None:
+        names = tuple(f_.name for f_ in fields(cls))  # type: ignore[arg-type]
+        cls._checkers = tuple((n, _compile(n, spec)) for n, spec in cls.SPEC.items())
+        cls._positional = tuple(cls.SPEC) == names
+        cls._names = names
 
     def to_dict(self) -> dict:
+        names = type(self).__dict__.get("_names") or (type(self)._prepare() or type(self)._names)
         d = {"v": SCHEMA_VERSION}
-        for f_ in fields(self):  # type: ignore[arg-type]
-            val = getattr(self, f_.name)
+        for n in names:
+            val = getattr(self, n)
             if isinstance(val, tuple):
                 val = list(val)
-            d[f_.name] = val
+            d[n] = val
         return d
 
     def encode(self) -> bytes:
-        return msgpack.packb(self.to_dict(), use_bin_type=True)
+        # msgpack packs a tuple exactly like a list, so the bytes equal packb(to_dict())
+        names = type(self).__dict__.get("_names") or (type(self)._prepare() or type(self)._names)
+        d = {"v": SCHEMA_VERSION}
+        for n in names:
+            d[n] = getattr(self, n)
+        return _packb(d)
 
     @classmethod
     def from_dict(cls, obj: dict):
-        kwargs = {}
-        for name, spec in cls.SPEC.items():
-            kwargs[name] = _check(name, obj.get(name), spec)
-        inst = cls(**kwargs)
+        checkers = cls.__dict__.get("_checkers")
+        if checkers is None:
+            cls._prepare()
+            checkers = cls._checkers
+        get = obj.get
+        if cls._positional:
+            inst = cls(*[chk(get(n)) for n, chk in checkers])
+        else:
+            inst = cls(**{n: chk(get(n)) for n, chk in checkers})
         inst._post_validate()
         return inst
 

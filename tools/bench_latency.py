@@ -1,0 +1,362 @@
+#!/usr/bin/env python3
+"""End-to-end latency, sensor frame -> valve duty on the serial port, and where the time goes.
+
+For every sensor frame: from board-io receiving it (`t_ns`) to board-io writing to the
+serial port the duty computed from it, through force-estimator and the three
+finger-controllers over Zenoh, with sim-board as the board (real processes,
+softhand.launcher.Stack). board-io and force-estimator dump raw per-frame timestamps
+when SOFTHAND_LATENCY_LOG is set (softhand.bus.LatencyLog); this tool joins them by
+(seq, finger):
+
+    t_ns        board-io has the frame (after the serial read + COBS/CRC decode)
+    t_put       board-io: SensorFrame encoded and put on the bus
+    t_recv      force-estimator callback entered
+    t_decoded   SensorFrame decoded + validated
+    t_computed  estimator core done (3 FingerStates)
+    t_pub_i     FingerState i encoded and put
+    t_pub_ns    finger-controller i: FingerDuty.t_pub_ns (decode + PI law done)
+    t_recv_d    board-io duty callback entered
+    t_write     board-io wrote the DUTY frame to the serial port
+
+In the same run: a baseline with the same code in one process without the bus
+(serial frame decode -> Estimator.step -> FingerLogic.step -> DUTY frame encode),
+plain and with every msgpack encode/decode the bus path does, so the bus overhead
+shows as a ratio.
+
+    .venv/bin/python tools/bench_latency.py --rates 60,500 --frames 10000 --label before
+    .venv/bin/python tools/bench_latency.py --rates 60 --frames 2000 --zenoh-config deploy/zenoh/peer.json5
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bench_common as bc  # noqa: E402
+
+from softhand import protocol as P  # noqa: E402
+from softhand.bus import read_latency_log  # noqa: E402
+from softhand.config import load_hand  # noqa: E402
+from softhand.contract import FINGERS, FingerCmd, FingerDuty, FingerState, Keys, SensorFrame  # noqa: E402
+
+STAGES = [
+    ("bio_publish", "board-io: encode + put SensorFrame"),
+    ("hop_sensors", "bus hop board-io -> estimator (transport + wake-up)"),
+    ("est_decode", "estimator: decode + validate SensorFrame"),
+    ("est_compute", "estimator: core (3 fingers)"),
+    ("est_publish", "estimator: encode + put states up to finger i"),
+    ("hop_state_ctl", "bus hop estimator -> controller + controller decode + PI"),
+    ("hop_duty", "controller encode + put duty, bus hop -> board-io, wake-up"),
+    ("bio_write", "board-io: decode duty + clamp + serial write"),
+]
+
+
+# ------------------------------------------------------------------ bus run
+def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None, tmp: Path,
+              mode: str, extra_env: dict | None = None) -> dict:
+    from softhand.bus import open_session
+    from softhand.launcher import Stack
+
+    endpoint, hand_id = bc.new_endpoint(), bc.new_hand_id("lat")
+    log_base = str(tmp / f"lat-{rate}")
+    env = {"SOFTHAND_LATENCY_LOG": log_base, "SOFTHAND_RUNTIME_DIR": str(tmp / "run"), **(extra_env or {})}
+    out = open(tmp / f"stack-{rate}.log", "w")
+    st = Stack(endpoint, hand_id=hand_id, sim=True, restart=False, out=out, calibration_dir=str(tmp / "cal"),
+               extra_args=["--sensor-hz", str(rate), "--control-hz", str(rate)], env=env,
+               zenoh_config=zenoh_config)
+    seconds = frames / rate + warmup_s
+    load = []
+    try:
+        st.start(timeout_s=30)
+        s = open_session(endpoint, "client", wait_s=10)
+        keys = Keys(hand_id)
+        time.sleep(0.5)
+        bc.command_fingers(s, keys, mode)
+        pids = bc.stack_pids(st)
+        t_begin_ns = time.time_ns()
+        c0 = bc.cpu_snapshot(pids)
+        t0 = time.monotonic()
+        end = t0 + seconds + 0.5
+        while time.monotonic() < end:
+            time.sleep(min(5.0, max(0.0, end - time.monotonic())))
+            load.append(bc.loadavg()[0])
+        c1 = bc.cpu_snapshot(pids)
+        wall = time.monotonic() - t0
+        rss = {n: round(bc.proc_rss_mb(p), 1) for n, p in pids.items() if _alive(p)}
+        s.close()
+    finally:
+        st.stop()
+        out.close()
+    cpu = {n: round(100 * (c1[n] - c0[n]) / wall, 2) for n in c1 if n in c0}
+    res = analyse(log_base, t_begin_ns + int(warmup_s * 1e9), frames, rate)
+    res.update(rate_hz=rate, cpu_pct=cpu, rss_mb=rss, loadavg_during=load, zenoh_config=zenoh_config or "default",
+               wall_s=round(wall, 1))
+    return res
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+        return True
+    except OSError:
+        return False
+
+
+def analyse(log_base: str, t_from_ns: int, frames: int, rate: int) -> dict:
+    _, duty_rows = read_latency_log(log_base)
+    _, sens_rows = read_latency_log(log_base + ".sensors")
+    _, est_rows = read_latency_log(log_base + ".estimator")
+    sens = {r[0]: r for r in sens_rows}
+    est = {r[0]: r for r in est_rows}
+    first: dict[tuple[int, int], tuple] = {}
+    for r in duty_rows:  # seq, t_ns, t_write, finger, t_pub_ns, t_recv
+        if r[1] < t_from_ns or r[0] == 0:
+            continue
+        k = (r[0], r[3])
+        if k not in first:
+            first[k] = r
+    frames_seen = sorted(s for s, r in sens.items() if r[1] >= t_from_ns)[:frames]
+    wanted = set(frames_seen)
+    e2e, per_finger = [], {i: [] for i in FINGERS}
+    stages = {k: [] for k, _ in STAGES}
+    answered = 0
+    missing = 0
+    late = 0
+    period_ns = 1e9 / rate
+    for seq in frames_seen:
+        for i in FINGERS:
+            r = first.get((seq, i))
+            if r is None:
+                missing += 1
+                continue
+            answered += 1
+            lat = r[2] - r[1]
+            e2e.append(lat)
+            per_finger[i].append(lat)
+            if lat > period_ns:
+                late += 1
+            s, e = sens.get(seq), est.get(seq)
+            if s is None or e is None:
+                continue
+            # est: seq, t_ns, t_recv, t_decoded, t_computed, t_pub1..3
+            t_pub_i = e[4 + i]
+            stages["bio_publish"].append(s[2] - s[1])
+            stages["hop_sensors"].append(e[2] - s[2])
+            stages["est_decode"].append(e[3] - e[2])
+            stages["est_compute"].append(e[4] - e[3])
+            stages["est_publish"].append(t_pub_i - e[4])
+            if r[4]:
+                stages["hop_state_ctl"].append(r[4] - t_pub_i)
+                stages["hop_duty"].append(r[5] - r[4])
+            stages["bio_write"].append(r[2] - r[5])
+    return {"frames": len(frames_seen), "answered": answered, "unanswered": missing,
+            "later_than_period": late, "e2e": bc.summary_us(e2e),
+            "per_finger": {i: bc.summary_us(v) for i, v in per_finger.items()},
+            "stages": {k: bc.summary_us(v) for k, v in stages.items()}}
+
+
+# ------------------------------------------------------------------ in-process baseline
+def baseline(rate: int, frames: int, serialise: bool) -> dict:
+    """The same code as the bus path, called in one process, paced at min(1/rate, 2 ms)."""
+    from softhand.control import FingerLogic
+    from softhand_services.board_io.main import encode_sensor_frame
+    from softhand_services.force_estimator.core import Estimator
+
+    cfg = load_hand()
+    cfg.rates.sensor_hz = rate
+    est = Estimator(cfg)
+    logic = {i: FingerLogic(cfg.limits, cfg.control, cfg.gains(), 1.0 / rate, "bumpless") for i in FINGERS}
+    now = time.monotonic()
+    for i in FINGERS:
+        logic[i].command(FingerCmd(mode="force", target_n=1.0, source="bench"), now)
+    dec = P.FrameDecoder(3)
+    duties = [0.0, 0.0, 0.0]
+    lat = []
+    pace = min(1.0 / rate, 0.002)
+    tx = 0
+    for k in range(frames + 200):
+        # a plausible, varying frame as the sim-board sends it
+        a = 300 + (k * 7) % 200
+        raw = P.encode_frame(P.Sensors(k * 1_000_000 // rate, (a, a + 5, a + 9), (900 - a // 4, 880, 870),
+                                       (200 + k % 50, 210, 220)), k & 0xFFFF)
+        time.sleep(pace)
+        t0 = time.perf_counter_ns()
+        (seq16, m), = dec.feed(raw)
+        t_ns = time.time_ns()
+        if serialise:
+            kpa = [float(x) / 10 for x in m.pressure_adc]
+            frame = SensorFrame.decode(encode_sensor_frame(k, t_ns, m.board_us, m.flex_adc, m.fsr_adc,
+                                                           m.pressure_adc, kpa))
+        else:
+            frame = SensorFrame(k, t_ns, m.board_us, list(m.flex_adc), list(m.fsr_adc), list(m.pressure_adc),
+                                [0.0, 0.0, 0.0])
+        states = est.step(frame)
+        t_now = time.monotonic()
+        row = []
+        for st in states:
+            if serialise:
+                st = FingerState.decode(st.encode())
+            out = logic[st.finger].step(t_now, st)
+            d = FingerDuty(st.finger, out.seq, out.t_ns, out.duty_pct, out.mode, time.time_ns())
+            if serialise:
+                d = FingerDuty.decode(d.encode())
+            duties[st.finger - 1] = min(d.duty_pct, cfg.limits.max_duty_pct)
+            P.encode_frame(P.Duty(tuple(P.duty_pct_to_wire(x) for x in duties)), tx)
+            tx += 1
+            row.append(time.perf_counter_ns() - t0)
+        if k >= 200:
+            lat.extend(row)
+    return bc.summary_us(lat)
+
+
+# ------------------------------------------------------------------ router restart (peer mode)
+def router_kill_test(tmp: Path, rate: int = 60) -> dict:
+    """Peer mode: does control data keep flowing when the router dies, and after it is back?
+
+    An observer (itself a peer) counts duties per finger and board-io's stale vents per
+    phase: normal; router SIGKILLed; router restarted by the launcher; then
+    finger-controller-1 SIGKILLed and restarted (a new peer must find the others
+    through the new router)."""
+    import signal
+    import threading
+
+    from softhand.bus import open_session
+    from softhand.contract import BoardStatus
+    from softhand.launcher import Stack
+
+    os.environ["SOFTHAND_BUS_MODE"] = "peer"
+    endpoint, hand_id = bc.new_endpoint(), bc.new_hand_id("rk")
+    out = open(tmp / "router-kill.log", "w")
+    st = Stack(endpoint, hand_id=hand_id, sim=True, restart=True, out=out, calibration_dir=str(tmp / "cal"),
+               extra_args=["--sensor-hz", str(rate), "--control-hz", str(rate)],
+               env={"SOFTHAND_RUNTIME_DIR": str(tmp / "run"), "SOFTHAND_BUS_MODE": "peer"})
+    counts = {i: 0 for i in FINGERS}
+    status = {}
+    lock = threading.Lock()
+    phases = []
+    try:
+        st.start(timeout_s=30)
+        obs = open_session(endpoint, "peer", wait_s=10)
+        keys = Keys(hand_id)
+
+        def on_duty(sample):
+            m = FingerDuty.decode(sample.payload.to_bytes())
+            if m.seq:
+                with lock:
+                    counts[m.finger] += 1
+
+        def on_status(sample):
+            status["last"] = BoardStatus.decode(sample.payload.to_bytes())
+
+        subs = [obs.declare_subscriber(f"{keys.prefix}/finger/*/duty", on_duty),
+                obs.declare_subscriber(keys.board_status, on_status)]
+        time.sleep(1.0)
+        bc.command_fingers(obs, keys)
+
+        def phase(name, seconds):
+            with lock:
+                c0 = dict(counts)
+            v0 = status["last"].stale_vents if "last" in status else 0
+            time.sleep(seconds)
+            with lock:
+                c1 = dict(counts)
+            v1 = status["last"].stale_vents if "last" in status else 0
+            phases.append({"phase": name, "seconds": seconds,
+                           "duty_hz_per_finger": {i: round((c1[i] - c0[i]) / seconds, 1) for i in FINGERS},
+                           "stale_vents": v1 - v0})
+
+        phase("normal", 3)
+        os.killpg(st.child("router").proc.pid, signal.SIGKILL)
+        phase("router killed (launcher restarts it after ~0.1 s)", 0.1)
+        phase("router restarting", 3)
+        phase("router back", 3)
+        os.killpg(st.child("finger-controller-1").proc.pid, signal.SIGKILL)
+        time.sleep(0.5)
+        phase("controller-1 killed and restarted (a new peer)", 4)
+        phase("after", 3)
+        for x in subs:
+            x.undeclare()
+        obs.close()
+    finally:
+        st.stop()
+        out.close()
+        os.environ.pop("SOFTHAND_BUS_MODE", None)
+    events = [(round(t, 2), c, w) for t, c, w in st.events]
+    return {"rate_hz": rate, "phases": phases, "launcher_events": events}
+
+
+# ------------------------------------------------------------------ main
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--rates", default="60,500")
+    ap.add_argument("--frames", type=int, default=10000, help="sensor frames measured per rate")
+    ap.add_argument("--warmup-s", type=float, default=2.0)
+    ap.add_argument("--mode", default="force", help="controller mode during the run (force, approach, idle)")
+    ap.add_argument("--zenoh-config", default=None, help="Zenoh config of every service (default deploy/zenoh)")
+    ap.add_argument("--label", default="run")
+    ap.add_argument("--json", default=None, help="default var/bench/latency-<label>.json")
+    ap.add_argument("--no-bus", action="store_true", help="only the in-process baseline")
+    ap.add_argument("--router-kill-test", action="store_true",
+                    help="peer mode: kill and restart the router (and a controller) mid-run; count duties")
+    a = ap.parse_args()
+    if a.router_kill_test:
+        with tempfile.TemporaryDirectory(prefix="softhand-rk-") as td:
+            r = router_kill_test(Path(td))
+        for ph in r["phases"]:
+            print(f"{ph['phase']:55s} duty Hz per finger {ph['duty_hz_per_finger']}, stale vents {ph['stale_vents']}")
+        for e in r["launcher_events"]:
+            print("  launcher:", e[1], e[2])
+        bc.write_json(a.json or bc.RESULTS / "router-kill.json", {**bc.header(), **r})
+        return 0
+    res = {**bc.header(), "label": a.label, "runs": []}
+    with tempfile.TemporaryDirectory(prefix="softhand-lat-") as td:
+        tmp = Path(td)
+        for rate in [int(x) for x in a.rates.split(",")]:
+            r = {"rate_hz": rate}
+            if not a.no_bus:
+                r = run_stack(rate, a.frames, a.warmup_s, a.zenoh_config, tmp, a.mode)
+            r["baseline_plain"] = baseline(rate, min(a.frames, 10000), serialise=False)
+            r["baseline_msgpack"] = baseline(rate, min(a.frames, 10000), serialise=True)
+            r["loadavg_end"] = bc.loadavg()
+            if not a.no_bus and r["e2e"].get("n"):
+                r["ratio_p50_vs_plain"] = round(r["e2e"]["p50_us"] / r["baseline_plain"]["p50_us"], 1)
+                r["ratio_p50_vs_msgpack"] = round(r["e2e"]["p50_us"] / r["baseline_msgpack"]["p50_us"], 1)
+            res["runs"].append(r)
+            report(r)
+    path = a.json or bc.RESULTS / f"latency-{a.label}.json"
+    bc.write_json(path, res)
+    print(f"\nwrote {path}")
+    return 0
+
+
+def report(r: dict) -> None:
+    print(f"\n## {r['rate_hz']} Hz  (load avg {r.get('loadavg_during', [])} -> {r['loadavg_end']})")
+    rows = []
+    if "e2e" in r:
+        print(f"frames {r['frames']}, answered {r['answered']}, unanswered {r['unanswered']}, "
+              f"later than one period {r['later_than_period']}; CPU % {r['cpu_pct']}")
+        rows.append({"what": "bus end-to-end (all fingers)", **r["e2e"]})
+        for i, s in r["per_finger"].items():
+            rows.append({"what": f"  finger {i}", **s})
+    rows.append({"what": "in-process baseline", **r["baseline_plain"]})
+    rows.append({"what": "in-process + msgpack", **r["baseline_msgpack"]})
+    cols = [("what", "path"), ("n", "n"), ("p50_us", "p50 µs"), ("p90_us", "p90 µs"), ("p99_us", "p99 µs"),
+            ("p99.9_us", "p99.9 µs"), ("max_us", "max µs")]
+    print(bc.table(rows, cols))
+    if "stages" in r:
+        print("\nstages (µs):")
+        print(bc.table([{"what": f"{k}: {d}", **r["stages"][k]} for k, d in STAGES],
+                       [("what", "stage"), ("p50_us", "p50"), ("p90_us", "p90"), ("p99_us", "p99"),
+                        ("mean_us", "mean")]))
+    if "ratio_p50_vs_plain" in r:
+        print(f"bus/in-process at p50: {r['ratio_p50_vs_plain']}x (plain), {r['ratio_p50_vs_msgpack']}x (with msgpack)")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,187 @@
+#!/usr/bin/env python3
+"""Scale: N simulated hands on one machine, each a full set of processes under its own hand id.
+
+Every hand is sim-board + board-io + force-estimator + 3 finger-controllers
+(softhand.launcher.Stack, hand_id=bench<i>), all on ONE router (the first stack
+starts it). Per N: CPU per process and per finger (/proc/<pid>/stat over the
+measuring window), RSS and PSS per process (/proc/<pid>/statm, smaps_rollup),
+end-to-end latency p50/p99 (board-io's SOFTHAND_LATENCY_LOG, as bench_latency),
+frames answered later than one period, the controllers' own deadline misses and
+the sim-boards' stalls (status/<service> counters, deltas over the window).
+
+    .venv/bin/python tools/bench_scale.py --hands 1,2,4,8 --seconds 30 --label before
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bench_common as bc  # noqa: E402
+from bench_latency import analyse  # noqa: E402
+
+from softhand.contract import Keys, ServiceStatus  # noqa: E402
+
+
+class StatusWatch:
+    """Last ServiceStatus of every service of every hand (softhand/*/status/*)."""
+
+    def __init__(self, session):
+        self.last: dict[str, ServiceStatus] = {}
+        self.lock = threading.Lock()
+        self.sub = session.declare_subscriber("softhand/*/status/*", self._on)
+
+    def _on(self, sample):
+        try:
+            m = ServiceStatus.decode(sample.payload.to_bytes())
+        except Exception:
+            return
+        hand = str(sample.key_expr).split("/")[1]
+        with self.lock:
+            self.last[f"{hand}/{m.service}"] = m
+
+    def counters(self) -> dict[str, dict]:
+        with self.lock:
+            return {k: dict(v.counters) for k, v in self.last.items()}
+
+
+def delta(c0: dict, c1: dict, suffix: str, name: str) -> int:
+    tot = 0
+    for k, v in c1.items():
+        if k.endswith(suffix) or suffix in k:
+            if name in v:
+                tot += int(v[name]) - int(c0.get(k, {}).get(name, 0))
+    return tot
+
+
+def run(n_hands: int, rate: int, seconds: float, warmup_s: float, zenoh_config: str | None, tmp: Path,
+        router_per_hand: bool = False) -> dict:
+    from softhand.bus import open_session
+    from softhand.launcher import Stack
+
+    endpoint = bc.new_endpoint()
+    stacks, logs = [], []
+    out = open(tmp / f"scale-{n_hands}.log", "w")
+    t_start = time.monotonic()
+    try:
+        for h in range(n_hands):
+            hand_id = f"bench{h}"
+            base = str(tmp / f"lat-n{n_hands}-h{h}")
+            logs.append(base)
+            env = {"SOFTHAND_LATENCY_LOG": base, "SOFTHAND_RUNTIME_DIR": str(tmp / "run")}
+            ep = bc.new_endpoint() if router_per_hand else endpoint
+            st = Stack(ep, hand_id=hand_id, sim=True, restart=False, out=out, router=(h == 0 or router_per_hand),
+                       calibration_dir=str(tmp / "cal"), env=env, zenoh_config=zenoh_config,
+                       extra_args=["--sensor-hz", str(rate), "--control-hz", str(rate)])
+            stacks.append(st)
+            st.start(timeout_s=60)
+        startup_s = time.monotonic() - t_start
+        sessions = [open_session(st.endpoint, "client", wait_s=10) for st in (stacks if router_per_hand else stacks[:1])]
+        s = sessions[0]
+        watches = [StatusWatch(x) for x in sessions]
+        for h in range(n_hands):
+            bc.command_fingers(sessions[h if router_per_hand else 0], Keys(f"bench{h}"))
+        time.sleep(warmup_s)
+        pids = {}
+        for h, st in enumerate(stacks):
+            for name, pid in bc.stack_pids(st).items():
+                pids[name if name == "router" and not router_per_hand else f"bench{h}/{name}"] = pid
+        cnt0 = {k: v for w in watches for k, v in w.counters().items()}
+        c0 = bc.cpu_snapshot(pids)
+        t_begin_ns = time.time_ns()
+        t0 = time.monotonic()
+        load = []
+        end = t0 + seconds
+        while time.monotonic() < end:
+            time.sleep(min(5.0, max(0.0, end - time.monotonic())))
+            load.append(bc.loadavg()[0])
+        c1 = bc.cpu_snapshot(pids)
+        wall = time.monotonic() - t0
+        time.sleep(1.2)  # one more status round
+        cnt1 = {k: v for w in watches for k, v in w.counters().items()}
+        rss = {k: bc.proc_rss_mb(p) for k, p in pids.items()}
+        pss = {k: bc.proc_pss_mb(p) for k, p in pids.items()}
+        for w, x in zip(watches, sessions):
+            w.sub.undeclare()
+            x.close()
+    finally:
+        for st in reversed(stacks):
+            st.stop()
+        out.close()
+    cpu = {k: 100 * (c1[k] - c0[k]) / wall for k in c1 if k in c0}
+    lat = [analyse(b, t_begin_ns, int(seconds * rate), rate) for b in logs]
+    by_kind = {}
+    for k, v in cpu.items():
+        kind = k.split("/", 1)[-1]
+        kind = "finger-controller" if kind.startswith("finger-controller") else kind
+        by_kind.setdefault(kind, []).append(v)
+    total_cpu = sum(cpu.values())
+    fingers = 3 * n_hands
+    res = {
+        "hands": n_hands, "routers": n_hands if router_per_hand else 1, "processes": len(pids), "rate_hz": rate, "seconds": round(wall, 1),
+        "startup_s": round(startup_s, 1),
+        "cpu_total_pct": round(total_cpu, 1), "cpu_per_finger_pct": round(total_cpu / fingers, 2),
+        "cpu_by_kind_avg_pct": {k: round(sum(v) / len(v), 2) for k, v in by_kind.items()},
+        "rss_total_mb": round(sum(rss.values()), 1), "rss_per_process_avg_mb": round(sum(rss.values()) / len(rss), 1),
+        "pss_total_mb": round(sum(x for x in pss.values() if x), 1),
+        "rss_by_kind_mb": {k: round(sum(rss[p] for p in rss if p.split("/", 1)[-1].startswith(k)) /
+                                    max(1, sum(1 for p in rss if p.split("/", 1)[-1].startswith(k))), 1)
+                           for k in ("router", "sim-board", "board-io", "force-estimator", "finger-controller")},
+        "latency_p50_us_by_hand": [x["e2e"].get("p50_us") for x in lat],
+        "latency_p99_us_by_hand": [x["e2e"].get("p99_us") for x in lat],
+        "latency_p50_us_worst": max((x["e2e"].get("p50_us", 0) for x in lat), default=None),
+        "latency_p99_us_worst": max((x["e2e"].get("p99_us", 0) for x in lat), default=None),
+        "frames": sum(x["frames"] for x in lat), "unanswered": sum(x["unanswered"] for x in lat),
+        "e2e_later_than_period": sum(x["later_than_period"] for x in lat),
+        "ctl_deadline_misses": delta(cnt0, cnt1, "finger-controller", "deadline_misses"),
+        "sim_stalls": delta(cnt0, cnt1, "sim-board", "stalls"),
+        "sim_sensor_skips": delta(cnt0, cnt1, "sim-board", "sensor_skips"),
+        "board_seq_gaps": delta(cnt0, cnt1, "board-io", "seq_gaps"),
+        "board_stale_vents": delta(cnt0, cnt1, "board-io", "stale_vents"),
+        "loadavg_during": load, "loadavg_end": bc.loadavg(),
+    }
+    return res
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--hands", default="1,2,4,8")
+    ap.add_argument("--rate", type=int, default=60)
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--warmup-s", type=float, default=3.0)
+    ap.add_argument("--zenoh-config", default=None)
+    ap.add_argument("--router-per-hand", action="store_true", help="one router per hand (own port) instead of one")
+    ap.add_argument("--label", default="run")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    res = {**bc.header(), "label": a.label, "runs": []}
+    with tempfile.TemporaryDirectory(prefix="softhand-scale-") as td:
+        for n in [int(x) for x in a.hands.split(",")]:
+            r = run(n, a.rate, a.seconds, a.warmup_s, a.zenoh_config, Path(td), a.router_per_hand)
+            res["runs"].append(r)
+            print(f"{n} hands: {r['processes']} procs, CPU {r['cpu_total_pct']}% ({r['cpu_per_finger_pct']}%/finger), "
+                  f"RSS {r['rss_total_mb']} MB (PSS {r['pss_total_mb']}), p50 worst {r['latency_p50_us_worst']} us, "
+                  f"p99 worst {r['latency_p99_us_worst']} us, late {r['e2e_later_than_period']}/{r['frames'] * 3}, "
+                  f"unanswered {r['unanswered']}, ctl misses {r['ctl_deadline_misses']}, load {r['loadavg_end']}",
+                  flush=True)
+    cols = [("hands", "hands"), ("processes", "procs"), ("cpu_total_pct", "CPU total %"),
+            ("cpu_per_finger_pct", "CPU/finger %"), ("rss_total_mb", "RSS MB"), ("pss_total_mb", "PSS MB"),
+            ("latency_p50_us_worst", "p50 µs (worst hand)"), ("latency_p99_us_worst", "p99 µs (worst hand)"),
+            ("e2e_later_than_period", "frames > 1 period"), ("unanswered", "unanswered"),
+            ("ctl_deadline_misses", "ctl misses"), ("sim_stalls", "sim stalls")]
+    print()
+    print(bc.table(res["runs"], cols))
+    path = a.json or bc.RESULTS / f"scale-{a.label}.json"
+    bc.write_json(path, res)
+    print(f"\nwrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
