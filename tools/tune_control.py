@@ -2,6 +2,7 @@
 
     .venv/bin/python tools/tune_control.py            # grid search, prints the best gains
     .venv/bin/python tools/tune_control.py --kp 8 --ki 60   # figures for one pair
+    .venv/bin/python tools/tune_control.py --filter ma2 --kp 12 --ki 120   # 2-sample moving average
 
 Scenario (the paper's VI-C): approach from 0 % at the hand's approach rate until
 contact, force control to 2.5 N (bumpless), then a set-point step 2.5 -> 3 -> 2 N.
@@ -26,10 +27,42 @@ from softhand.control import FingerLogic  # noqa: E402
 from softhand.config import GainProfile  # noqa: E402
 
 
-def scenario(kp, ki, gain=0.1, transfer="bumpless", noise=0.0, delay=0.002, sensor_hz=60.0, hand=None):
+class MovingAveragePlant(FingerPlant):
+    """The plant with the estimator's `moving_average` filter (N samples) instead of the EMA."""
+
+    def __init__(self, n=2, **kw):
+        kw["ema_hz"] = 0.0  # alpha 1: the base class passes the raw sample through
+        super().__init__(**kw)
+        self.n = int(n)
+        self._buf = []
+
+    def advance_to_next_sample(self):
+        st = super().advance_to_next_sample()
+        self._buf = (self._buf + [st.force_contact_raw_n])[-self.n:]
+        f = sum(self._buf) / len(self._buf)
+        if self.contact and f < self.contact_off_n:
+            self.contact = False
+        elif not self.contact and f >= self.contact_on_n:
+            self.contact = True
+        st.force_measured_n = st.force_contact_n = f
+        st.contact = self.contact
+        self.f_filt = f
+        return st
+
+
+def make_plant(filt, **kw):
+    """filt: "ema8" (EMA at 8 Hz, any cutoff as emaF), "maN" (moving average of N), "none"."""
+    if filt.startswith("ma"):
+        return MovingAveragePlant(int(filt[2:]), **kw)
+    if filt == "none":
+        return FingerPlant(ema_hz=0.0, **kw)
+    return FingerPlant(ema_hz=float(filt[3:] or 8.0), **kw)
+
+
+def scenario(kp, ki, gain=0.1, transfer="bumpless", noise=0.0, delay=0.002, sensor_hz=60.0, hand=None, filt="ema8"):
     cfg = hand or load_hand()
     logic = FingerLogic(cfg.limits, cfg.control, GainProfile(kp, ki), 1.0 / sensor_hz, transfer)
-    plant = FingerPlant(gain_n_per_pct=gain, noise_n=noise, delay_s=delay, sensor_hz=sensor_hz)
+    plant = make_plant(filt, gain_n_per_pct=gain, noise_n=noise, delay_s=delay, sensor_hz=sensor_hz)
     cmds = [(0.05, FingerCmd("approach", target_n=2.5)), (6.0, FingerCmd("force", target_n=3.0)),
             (10.0, FingerCmd("force", target_n=2.0))]
     rows = run_closed_loop(logic, plant, cmds, 14.0)
@@ -56,11 +89,12 @@ def fmt(name, m):
     return f"{name}: rise90 {rise}, settle(+-0.1 N) {st}, overshoot {m['overshoot_n']:.2f} N, final {m['final_n']:.2f} N"
 
 
-def report(kp, ki, transfer="bumpless"):
+def report(kp, ki, transfer="bumpless", filt="ema8"):
     for gain in (0.08, 0.1, 0.2):
         for noise in (0.0, 0.03):
-            r = scenario(kp, ki, gain, transfer, noise)
-            print(f"kp={kp:g} ki={ki:g} {transfer} plant {gain:g} N/% noise {noise:g} N: contact at {r['t_contact_s']:.2f} s")
+            r = scenario(kp, ki, gain, transfer, noise, filt=filt)
+            print(f"kp={kp:g} ki={ki:g} {transfer} {filt} plant {gain:g} N/% noise {noise:g} N: "
+                  f"contact at {r['t_contact_s']:.2f} s")
             for k in ("contact", "step_up", "step_down"):
                 print("   ", fmt(k, r[k]))
 
@@ -70,18 +104,20 @@ def main():
     ap.add_argument("--kp", type=float)
     ap.add_argument("--ki", type=float)
     ap.add_argument("--transfer", default="bumpless")
+    ap.add_argument("--filter", default="ema8", help="estimator filter of the plant: ema8 (emaF: F Hz), ma2 (maN), none")
     a = ap.parse_args()
     if a.kp is not None:
-        report(a.kp, a.ki, a.transfer)
+        report(a.kp, a.ki, a.transfer, a.filter)
         return
     best = []
-    for kp, ki in itertools.product((0, 1, 2, 3, 4, 6, 8, 10, 12), (5, 10, 15, 20, 30, 40, 60, 80)):
-        res = [scenario(kp, ki, g, a.transfer) for g in (0.08, 0.1, 0.2)]
+    for kp, ki in itertools.product((0, 1, 2, 3, 4, 6, 8, 10, 12, 14, 16),
+                                    (5, 10, 15, 20, 30, 40, 60, 80, 90, 100, 120, 140)):
+        res = [scenario(kp, ki, g, a.transfer, filt=a.filter) for g in (0.08, 0.1, 0.2)]
         best.append((score(res), kp, ki))
     best.sort()
     for s, kp, ki in best[:8]:
         print(f"score {s:6.2f}  kp={kp} ki={ki}")
-    report(best[0][1], best[0][2], a.transfer)
+    report(best[0][1], best[0][2], a.transfer, a.filter)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,11 @@ SERVICES = {
     "recorder": "softhand_services.recorder.main",
 }
 
+# the sensor-to-valve chain; on a shared 2-core machine they must win the CPU over
+# the recorder, the supervisor and test runners, or a scheduling stall trips the
+# 100 ms stale-state vent
+REALTIME_SERVICES = ("router", "sim-board", "board-io", "force-estimator", "finger-controller")
+
 EXPERIMENTS = ("calibration", "estimation-accuracy", "step-response", "contact-switch", "safe-grasp", "hardness", "all")
 
 
@@ -165,6 +170,23 @@ def _defaults(args) -> argparse.Namespace:
     return args
 
 
+def raise_priority(service: str) -> None:
+    """Nice the real-time chain up (default -10, env SOFTHAND_NICE; 'off' disables).
+
+    Needs root or CAP_SYS_NICE; without it the service runs at normal priority
+    and says so once.
+    """
+    want = os.environ.get("SOFTHAND_NICE", "-10")
+    if service not in REALTIME_SERVICES or want == "off":
+        return
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, int(want))
+    except (PermissionError, ValueError, OSError) as e:
+        import logging
+
+        logging.getLogger(service).info("running at normal priority (could not set nice %s: %s)", want, e)
+
+
 def _call(module: str, func: str, args) -> int:
     mod = importlib.import_module(module)
     return int(getattr(mod, func)(args) or 0)
@@ -178,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(name, args.log)
     try:
         if args.command == "run":
+            raise_priority(args.service)
             return _call(SERVICES[args.service], "main", args)
         if args.command == "up":
             return _call("softhand.launcher", "main", args)

@@ -27,6 +27,12 @@ from .contract import FINGERS, Keys
 
 log = logging.getLogger("launcher")
 
+# hung detection (a token gone while the process exists): confirm after HUNG_GRACE_S, and only
+# when the router has been up for ROUTER_SETTLE_S (clients reconnect and re-declare in ~1-2 s)
+HUNG_GRACE_S = 0.2
+ROUTER_SETTLE_S = 5.0
+HUNG_CONFIRM_MAX_S = 30.0
+
 # stop order: whatever drives valves goes first and vents on its way out
 STOP_ORDER = ("supervisor", "finger-controller", "force-estimator", "board-io", "sim-board", "recorder", "router")
 
@@ -40,6 +46,8 @@ class Child:
     started_at: float = 0.0
     restart_times: list[float] = field(default_factory=list)
     alive_seen: bool = False
+    token: bool = False  # its liveliness token is declared now (as the launcher's session sees it)
+    token_since: float = 0.0  # monotonic time of the last PUT
 
 
 def module_available(service: str) -> bool:
@@ -138,6 +146,7 @@ class Stack:
                                       stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
         child.started_at = time.monotonic()
         child.alive_seen = False
+        child.token = False
         t = threading.Thread(target=self._pump, args=(child, child.proc), daemon=True)
         t.start()
 
@@ -193,17 +202,53 @@ class Stack:
             return
         if sample.kind == zenoh.SampleKind.PUT:
             child.alive_seen = True
+            child.token = True
+            child.token_since = time.monotonic()
             return
+        child.token = False
         if self._stopping.is_set() or not self.restart:
             return
         proc = child.proc
-        if proc is not None and proc.poll() is None and child.alive_seen:
-            # token gone but the process exists: hung (SIGSTOP, deadlock). Kill it; the monitor restarts it.
-            self._event(name, "liveliness lost while the process exists (hung): killing it")
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        if proc is None or proc.poll() is not None or not child.alive_seen:
+            return  # dead: the monitor restarts it
+        if name == "router":
+            # the hub: its token is gone while it exists (hung, or the launcher lost it): kill, restart
+            self._kill_hung(child, proc)
+            return
+        # Another service's token vanished. When the router dies or hangs, every token vanishes
+        # at once as the launcher sees it: that is not a hung service. Confirm off Zenoh's thread.
+        threading.Thread(target=self._confirm_hung, args=(child, proc), daemon=True).start()
+
+    def _kill_hung(self, child: Child, proc: subprocess.Popen) -> None:
+        self._event(child.name, "liveliness lost while the process exists (hung): killing it")
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+    def _bus_settled(self) -> bool:
+        """The router is up and has been for long enough that every live client re-declared its token."""
+        try:
+            r = self.child("router")
+        except KeyError:  # external router: trust the launcher's session seeing anyone at all
+            return bool(self._session is not None and any(c.token for c in self.children))
+        if r.proc is None or r.proc.poll() is not None or not r.token:
+            return False
+        return time.monotonic() - r.token_since >= ROUTER_SETTLE_S
+
+    def _confirm_hung(self, child: Child, proc: subprocess.Popen) -> None:
+        """Kill `child` as hung only if its token stays gone while the bus itself is fine."""
+        deadline = time.monotonic() + HUNG_CONFIRM_MAX_S
+        if self._stopping.wait(HUNG_GRACE_S):
+            return
+        while time.monotonic() < deadline:
+            if child.proc is not proc or proc.poll() is not None or child.token:
+                return  # exited (the monitor's job), restarted, or back
+            if self._bus_settled():
+                self._kill_hung(child, proc)
+                return
+            if self._stopping.wait(0.1):
+                return
 
     def _monitor(self) -> None:
         while not self._stopping.wait(0.05):
