@@ -17,11 +17,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from helpers import LogBuffer, free_port, wait_until  # noqa: E402,F401
 
 
 @pytest.fixture
@@ -40,24 +36,6 @@ def runtime_dir(tmp_path, monkeypatch) -> Path:
     d.mkdir()
     monkeypatch.setenv("SOFTHAND_RUNTIME_DIR", str(d))
     return d
-
-
-class LogBuffer(io.TextIOBase):
-    """Collects the launcher's prefixed child logs (printed on failure by pytest's capture)."""
-
-    def __init__(self):
-        self.lines: list[str] = []
-        self._lock = threading.Lock()
-
-    def write(self, s: str) -> int:
-        with self._lock:
-            self.lines.extend(s.splitlines())
-        sys.stdout.write(s)
-        return len(s)
-
-    def text(self) -> str:
-        with self._lock:
-            return "\n".join(self.lines)
 
 
 @pytest.fixture
@@ -98,13 +76,3 @@ def session(endpoint):
         s.close()
 
 
-def wait_until(pred, timeout_s: float, interval_s: float = 0.02, what: str = "condition"):
-    """Poll `pred` until it returns a truthy value or the deadline passes (then fail)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(interval_s)

@@ -19,7 +19,7 @@ def test_sim_toml_loads():
     assert c.hand.id == "hand0" and c.hand.kind == "sim" and c.hand.n_fingers == 3
     assert c.serial.port == "sim" and c.serial.keepalive_ms == 50
     assert c.rates.sensor_hz == 60
-    assert c.limits.duty_stale_ms == 200 and c.limits.board_watchdog_ms == 250 and c.limits.max_duty_pct == 85
+    assert c.limits.duty_stale_ms == 200 and c.limits.board_watchdog_ms == 200 and c.limits.max_duty_pct == 85
     assert sorted(c.fingers) == [1, 2, 3]
     assert c.finger(3).pressure_channel == 8 and c.finger(1).fsr.r_at_1n_ohm == 6000.0
     assert c.gains().kp == 8.0 and c.gains("paper").ki == 1.5

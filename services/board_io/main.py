@@ -96,6 +96,7 @@ class BoardIo:
         self._slock = threading.Lock()
         self._dirty = True
         self._last_status_pub = 0.0
+        self._last_periodic = 0.0
         self._last_change_key = None
         self._rate_mark = (time.monotonic(), 0)
 
@@ -277,7 +278,10 @@ class BoardIo:
 
     def publish_status(self, now: float) -> None:
         period = 1.0 / self.cfg.rates.status_hz
-        due = now - self._last_status_pub >= period
+        # the periodic clock is separate from the on-change one, or changes would starve it
+        due = now - self._last_periodic >= period
+        if due:
+            self._last_periodic = now
         if not due and now - self._last_status_pub < ON_CHANGE_MIN_S:
             return
         m = self.board_status_msg()

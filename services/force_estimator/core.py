@@ -89,8 +89,9 @@ class FingerChannel:
         self.predictor = None if model is None else Predictor(model)
 
     def step(self, seq: int, t_ns: int, flex_adc: int, fsr_adc: int, dt_s: float) -> FingerState:
-        f_m = self.force_filter.update(self.force_lut[fsr_adc], dt_s)
-        bend = self.bend_filter.update(self.bend_lut[flex_adc], dt_s)
+        # filters can leave -2e-16 after a step to zero: clamp into the contract's ranges
+        f_m = min(max(self.force_filter.update(self.force_lut[fsr_adc], dt_s), 0.0), 1000.0)
+        bend = min(max(self.bend_filter.update(self.bend_lut[flex_adc], dt_s), -360.0), 360.0)
         p = self.predictor
         if p is None:
             f_i, degree = 0.0, -1

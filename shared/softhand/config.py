@@ -73,7 +73,7 @@ class LimitsSection:
     hard_force_limit_n: float = _f(6.0, 0.1, 200.0)
     state_stale_ms: float = _f(100.0, 5.0, 10000.0)
     duty_stale_ms: float = _f(200.0, 5.0, 10000.0)
-    board_watchdog_ms: float = _f(250.0, 10.0, 10000.0)
+    board_watchdog_ms: float = _f(200.0, 10.0, 10000.0)
 
 
 @dataclass

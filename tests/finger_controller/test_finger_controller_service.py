@@ -10,7 +10,7 @@ import time
 import msgpack
 import pytest
 
-from conftest import wait_until
+from helpers import wait_until
 from finger_controller.busutil import FingerBus
 from finger_controller.plant import FingerPlant
 

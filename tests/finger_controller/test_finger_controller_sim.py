@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from conftest import wait_until
+from helpers import wait_until
 from softhand.contract import FingerCmd, FingerControl, FingerDuty, FingerState, Keys, SimScene
 from softhand.launcher import module_available
 

@@ -172,9 +172,9 @@ def test_watchdog_vents_without_duty(harness):
     print(
         f"\nvent: last DUTY frame end -> pin off for good: {dt / 1000:.2f} ms (sim time)"
     )
-    assert dt <= 250_000 + PWM_PERIOD_S * 1e6 + 1000
-    # it kept running until (nearly) the 250 ms deadline
-    assert last_rise >= t_last_duty + 250_000 - 2 * PWM_PERIOD_S * 1e6
+    assert dt <= 200_000 + PWM_PERIOD_S * 1e6 + 1000
+    # it kept running until (nearly) the 200 ms deadline
+    assert last_rise >= t_last_duty + 200_000 - 2 * PWM_PERIOD_S * 1e6
     # the next valid DUTY clears the flag and applies
     harness.send(p.Duty((2500, 0, 0)))
     st = harness.status(

@@ -120,15 +120,15 @@ def test_serial_protocol_rates_duty_and_truth(stack_factory, endpoint, hand_id, 
         assert 60 < tr.pressure_kpa[0] < 70
         st_frames = b.of(P.Status, t_duty)
         assert st_frames and st_frames[-1][1].flags & P.FLAG_ACTIVE and st_frames[-1][1].duty == (5000,) * 3
-        # stop feeding it: vented within 250 ms (+ one frame), and not before
+        # stop feeding it: vented within 200 ms (+ one frame), and not before
         t_last = b.send(P.Duty((5000, 5000, 5000)))
         vented = wait_until(lambda: [(t, m) for t, m in b.of(P.Status, t_last) if m.watchdog_vented], 2,
                             what="watchdog STATUS")[0]
         t_truth0 = wait_until(lambda: [t for t, m in truths.items if t > t_last and m.duty_pct == [0.0] * 3], 2,
                               what="truth duty 0")[0]
         assert vented[1].watchdog_trips >= 1 and vented[1].duty == (0, 0, 0)
-        assert 0.24 < vented[0] - t_last < 0.25 + 0.1, vented[0] - t_last  # slack for machine stalls
-        assert t_truth0 - t_last < 0.25 + 0.01 + 0.1
+        assert 0.19 < vented[0] - t_last < 0.20 + 0.1, vented[0] - t_last  # slack for machine stalls
+        assert t_truth0 - t_last < 0.20 + 0.01 + 0.1
         assert [m.duty_pct for t, m in truths.items if t_last + 0.02 < t < t_last + 0.23].count([0.0] * 3) == 0
         # rates survive: SENSORS still at 1 kHz after the vent
         t4 = time.monotonic()

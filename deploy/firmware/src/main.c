@@ -4,7 +4,7 @@
  * Speaks serial protocol v1 (docs/serial-protocol.md) on UART0: sends HELLO,
  * SENSORS at the configured rate and STATUS at 1 Hz / on flag change;
  * receives DUTY, CONFIG and HELLO_REQ. Vents every valve when no valid DUTY
- * frame came for 250 ms. The AVR hardware watchdog (120 ms) resets a hung
+ * frame came for 200 ms. The AVR hardware watchdog (120 ms) resets a hung
  * main loop; the valves are off from reset until a DUTY frame arrives.
  */
 #include <avr/interrupt.h>
@@ -26,7 +26,7 @@
 #endif
 
 #define DEFAULT_RATE_HZ 60u
-#define DUTY_TIMEOUT_US 250000UL
+#define DUTY_TIMEOUT_US 200000UL
 #define STATUS_PERIOD_US 1000000UL
 
 static uint16_t tx_seq;

@@ -1,0 +1,36 @@
+"""Reliability fixtures: a Rig (router + every service + pty tap + observer) per test."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import harness as H  # noqa: E402
+
+from softhand.launcher import module_available  # noqa: E402
+
+NEEDED = ("sim-board", "board-io", "force-estimator", "finger-controller")
+
+
+def _missing():
+    return [s for s in NEEDED if not module_available(s)]
+
+
+@pytest.fixture
+def rig_factory(stack_factory, endpoint, hand_id, runtime_dir, tmp_path):
+    if _missing():
+        pytest.skip(f"services not built yet: {', '.join(_missing())}")
+    rigs = []
+
+    def make(**kw):
+        r = H.Rig(endpoint, hand_id, tmp_path, stack_factory=stack_factory, **kw)
+        rigs.append(r)
+        return r
+
+    yield make
+    for r in rigs:
+        r.close()

@@ -1,0 +1,43 @@
+"""Soak: the full system at 60 Hz with the recorder, force target cycling every 3 s, 10 minutes.
+
+No memory growth (RSS of every service from /proc every 5 s: least-squares slope after the
+first fifth), no lost frames (board-io seq_gaps, state and duty seq continuity at a
+subscriber, the recorder's sensor gaps and drops), the recording complete (`rerun rrd
+verify`). CI-sized: `-m soak`. The hour-long run: `tools/reliability.py soak --minutes 60`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
+
+import reliability as R  # noqa: E402  (tools/reliability.py)
+
+MINUTES = 10.0
+RSS_SLOPE_MAX_KB_PER_MIN = 200.0  # 12 MB/h: far above allocator noise, far below a leak per frame
+
+
+@pytest.mark.soak
+@pytest.mark.timeout(int(MINUTES * 60 + 180))
+def test_soak_10_minutes(rig_factory, tmp_path):
+    rrd = tmp_path / "soak.rrd"
+    rig = rig_factory(record=str(rrd), proxy=False, truth_hz=100.0)
+    res = R.run_soak(rig, MINUTES * 60.0)
+    rig.close()
+    ok, text = R.verify_rrd(rrd)
+    print(json.dumps(res, indent=1, default=str))
+    assert not res["launcher_events"], res["launcher_events"]
+    assert res["board_seq_gaps"] == 0, "board frames lost between the sim and board-io"
+    assert not any(res["state_seq_gaps"].values()), f"finger states lost: {res['state_seq_gaps']}"
+    assert not any(res["duty_seq_gaps"].values()), f"duties lost: {res['duty_seq_gaps']}"
+    assert res["max_truth_duty_pct"] <= 85.0
+    for name, r in res["rss_kb"].items():
+        assert r["slope_kb_per_min"] < RSS_SLOPE_MAX_KB_PER_MIN, f"{name}: RSS grows {r['slope_kb_per_min']} kB/min"
+    rec = res["recorder"] or {}
+    assert rec.get("dropped", 0) == 0 and rec.get("sensor_seq_gaps", 0) == 0, rec
+    assert ok, f"rerun rrd verify failed: {text}"
