@@ -124,6 +124,10 @@ class MovingAverage:
             self._k = 0
             self._sum = math.fsum(buf)
         y = self._sum / len(buf)
+        # the running sum drifts by ulps (a free finger at exactly 0 N read -4.7e-16):
+        # a mean never leaves the range of what it averages
+        lo, hi = min(buf), max(buf)
+        y = lo if y < lo else hi if y > hi else y
         self.value = y
         return y
 
