@@ -64,19 +64,28 @@ def test_reaches_and_holds_target_on_the_sim(sim):
 
 def test_kill_estimator_vents_within_100ms_plus_one_step(sim):
     st, rec, cmd = sim
-    cmd("duty", duty_pct=30.0)
-    try:
-        wait_until(lambda: rec["duty"][-1][1].duty_pct == 30.0, 3, what="duty 30")
-    except AssertionError:
-        raise AssertionError(f"events: {[m.event for _, m in rec['control'] if m.event]}; "
-                             f"last duty {rec['duty'][-1][1]}") from None
-    time.sleep(0.3)
+    # a scheduling stall on a loaded machine can itself trip the stale-state vent before the
+    # kill; then the controller is idle and the kill proves nothing: re-command and retry
+    for _attempt in range(3):
+        cmd("duty", duty_pct=30.0)
+        try:
+            wait_until(lambda: rec["duty"][-1][1].duty_pct == 30.0, 3, what="duty 30")
+        except AssertionError:
+            raise AssertionError(f"events: {[m.event for _, m in rec['control'] if m.event]}; "
+                                 f"last duty {rec['duty'][-1][1]}") from None
+        time.sleep(0.3)
+        if rec["duty"][-1][1].duty_pct == 30.0:
+            break
+    t_kill = time.monotonic()
     os.killpg(st.child("force-estimator").proc.pid, signal.SIGKILL)
-    wait_until(lambda: rec["duty"][-1][1].duty_pct == 0.0, 3, interval_s=0.001, what="vent after the estimator died")
-    t_last = rec["state"][-1][0]
-    t_vent = next(t for t, m in rec["duty"] if t > t_last and m.duty_pct == 0.0)
+    wait_until(lambda: any(t > t_kill and m.duty_pct == 0.0 for t, m in rec["duty"][-5:]), 3, interval_s=0.001,
+               what="vent after the estimator died")
+    t_vent = next(t for t, m in rec["duty"] if t > t_kill and m.duty_pct == 0.0)
+    t_last = max(t for t, _ in rec["state"] if t < t_vent)
     dt_ms = (t_vent - t_last) * 1e3
     print(f"estimator killed: duty 0 {dt_ms:.1f} ms after the last state")
     assert dt_ms <= 100 + 1000 / 60 + 15  # + bus/scheduling slack
+    wait_until(lambda: any(t >= t_vent and m.fault == "stale-state" for t, m in rec["control"][-10:]), 2,
+               what="stale-state fault reported")
     c = rec["control"][-1][1]
-    assert c.fault == "stale-state" and c.mode == "idle"
+    assert c.mode == "idle"

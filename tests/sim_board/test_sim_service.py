@@ -129,7 +129,7 @@ def test_serial_protocol_rates_duty_and_truth(stack_factory, endpoint, hand_id, 
         assert vented[1].watchdog_trips >= 1 and vented[1].duty == (0, 0, 0)
         assert 0.19 < vented[0] - t_last < 0.20 + 0.1, vented[0] - t_last  # slack for machine stalls
         assert t_truth0 - t_last < 0.20 + 0.01 + 0.1
-        assert [m.duty_pct for t, m in truths.items if t_last + 0.02 < t < t_last + 0.23].count([0.0] * 3) == 0
+        assert [m.duty_pct for t, m in truths.items if t_last + 0.02 < t < t_last + 0.18].count([0.0] * 3) == 0
         # rates survive: SENSORS still at 1 kHz after the vent
         t4 = time.monotonic()
         wait_until(lambda: len(b.of(P.Sensors, t4)) >= 300, 3, what="SENSORS after vent")

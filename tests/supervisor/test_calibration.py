@@ -63,7 +63,6 @@ def test_from_data_bad_csv_is_a_clear_error(tmp_path):
     assert json.loads((tmp_path / "o" / "results.json").read_text())["complete"] is False
 
 
-@pytest.mark.slow
 @pytest.mark.timeout(90)
 def test_calibration_on_the_sim(tmp_path):
     out, cal = tmp_path / "out", tmp_path / "cal"

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.sim  # end to end on the simulated hand (default run)
 
 
 @pytest.mark.timeout(90)

@@ -16,7 +16,7 @@ import pytest
 from softhand import contract as C
 from softhand_services.supervisor.experiments.step_response import moving_average, pool, segment_metrics
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.sim  # end to end on the simulated hand (default run)
 
 
 def _run(argv, timeout):
