@@ -4,7 +4,7 @@
 # Usage: bash deploy/firmware/install-deps.sh   (as root, or with sudo available)
 set -euo pipefail
 
-PKGS=(gcc-avr avr-libc binutils-avr simavr libsimavr-dev avrdude)
+PKGS=(make gcc gcc-avr avr-libc binutils-avr simavr libsimavr-dev avrdude)
 
 missing=()
 for p in "${PKGS[@]}"; do
@@ -19,7 +19,7 @@ if [ ${#missing[@]} -eq 0 ]; then
 fi
 
 SUDO=""
-if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+if [ "$(id -u)" -ne 0 ]; then SUDO="sudo -n"; fi  # never wait for a password (CI has no tty)
 
 echo "install-deps: installing ${missing[*]}"
 export DEBIAN_FRONTEND=noninteractive

@@ -108,8 +108,9 @@ class BoardHardware:
             ser = serial.serial_for_url(self.port, baudrate=self.baud, timeout=self.read_timeout_s,
                                         write_timeout=self.write_timeout_s)
         else:
+            # exclusive: a second board-io on the same port would feed the board's watchdog for us
             ser = serial.Serial(self.port, self.baud, timeout=self.read_timeout_s,
-                                write_timeout=self.write_timeout_s)
+                                write_timeout=self.write_timeout_s, exclusive=True)
         try:
             ser.reset_input_buffer()
         except LINK_ERRORS:

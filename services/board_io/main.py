@@ -131,6 +131,8 @@ class BoardIo:
         if self.link != "up":
             return False
         with self._dlock:
+            if self._closing:
+                return False  # after the shutdown vent nothing but zeros may reach the board
             now = time.monotonic_ns()
             pct, wire = self.duties.wire(now)
             if not force and wire == self._last_wire and now - self._last_write_ns < self.keepalive_ns:
@@ -207,9 +209,12 @@ class BoardIo:
                         self._frames(msgs, time.time_ns())
                     elif mono - self.last_rx > silence_s:
                         raise LinkError(f"no frame from the board for {silence_s:g} s")
-            except (LinkError, *LINK_ERRORS) as e:
+            except Exception as e:  # LinkError, LINK_ERRORS, or a bug: never leave the reader dead
                 if self.stop:
                     break
+                if not isinstance(e, (LinkError, *LINK_ERRORS)):
+                    log.exception("serial reader failed; closing the link and reconnecting")
+                    self.node.count("reader_errors")
                 self._set_link("down", str(e) if isinstance(e, LinkError) else f"{type(e).__name__}: {e}")
                 self.hw.close()
                 self.duties.vent_all()
@@ -309,7 +314,7 @@ class BoardIo:
                 reconnects=self.reconnects, connect_failures=self.connect_failures,
                 stale_vents=self.duties.stale_vents, duty_clamped=self.duties.clamped,
                 adc_out_of_range=self.adc_out_of_range, duty_frames_written=self.hw.frames_written,
-                **{f"bad_{k}": v for k, v in c.by_kind.items()})
+                **{f"bad_{k}": v for k, v in dict(c.by_kind).items()})
         info = self.node.info
         info.update(port=self.port, link=self.link, last_error=self.last_error, board_kind=self.hw.info.board_kind,
                     firmware=self.hw.info.firmware,
@@ -326,6 +331,8 @@ class BoardIo:
         self.io_thread.start()
         try:
             while not self.stop:
+                if not self.io_thread.is_alive():
+                    raise RuntimeError("serial reader thread died")  # vent in finally; the launcher restarts us
                 self._write_duties()  # stale rule + keep-alive
                 self.publish_status(time.monotonic())
                 now_ns = time.monotonic_ns()
@@ -340,7 +347,8 @@ class BoardIo:
         return 0
 
     def shutdown(self) -> None:
-        self._closing = True
+        with self._dlock:
+            self._closing = True
         try:
             self.sub_duty.undeclare()
         except Exception:

@@ -56,7 +56,7 @@ class FingerController:
         self.last_step = -1e9
         self.latency_ms: deque[float] = deque(maxlen=2048)  # sensor frame t_ns -> duty t_pub_ns
         self.pub_duty = node.publisher(k.duty(finger), realtime=True)
-        self.pub_control = node.publisher(k.control(finger))
+        self.pub_control = node.publisher(k.control(finger), realtime=True)
         self.sub_cmd = node.subscribe(k.cmd(finger), self._on_cmd)
         self._newest: FingerState | None = None  # tick-cb: the newest decoded state, not yet stepped
         if drive == "state":

@@ -95,6 +95,15 @@ def replay(args) -> int:
         return 2
     cfg = hand_config(args)
     node = Node("replay", cfg.hand.id, args.endpoint, args.zenoh_config)
+    from softhand.bus import live_services
+
+    boards = [s for s in live_services(node.session, node.keys, 1.0) if s in ("board-io", "sim-board")]
+    if boards and not getattr(args, "force", False):
+        # recorded frames on a live hand would keep its controllers "fresh" with old data
+        print(f"softhand replay: {', '.join(boards)} running on hand {cfg.hand.id}: replay needs a hand "
+              "without a board (use another --hand-id, or --force)", file=sys.stderr)
+        node.close()
+        return 2
     try:
         pub = node.session.declare_publisher(node.keys.sensors, priority=zenoh.Priority.REAL_TIME, express=True,
                                              congestion_control=zenoh.CongestionControl.BLOCK)

@@ -94,7 +94,8 @@ class SimBoard:
         self.watchdog_trips = 0
         self.applied = [0] * self.n  # 0.01 % units
         self.c = collections.Counter()  # tx_frames, tx_dropped, stalls, steps_skipped, ...
-        self.inbox: collections.deque = collections.deque()  # (kind, message) from Zenoh threads
+        # (kind, message) from Zenoh threads; bounded so a flood of valid scenes cannot grow memory
+        self.inbox: collections.deque = collections.deque(maxlen=64)
         self.t0 = time.monotonic()
         self.skipped_s = 0.0
         now = self.t0

@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
+import zenoh
 
 from softhand import contract as C
 from softhand.bus import StopFlag, live_services, open_session, wait_for_services
@@ -543,7 +544,8 @@ class Supervisor:
     def _pub(self, key: str):
         p = self._pubs.get(key)
         if p is None:
-            p = self._pubs[key] = self.session.declare_publisher(key)
+            # commands, scenes and actions must not be dropped under congestion (docs/bus.md QoS)
+            p = self._pubs[key] = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
         return p
 
     def gains(self, profile: str | None = None) -> tuple[float, float]:

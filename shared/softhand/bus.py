@@ -186,14 +186,14 @@ class Node:
         """Callback subscriber, or with `ring=N` a RingChannel keeping only the newest N."""
         if ring is not None:
             return self.session.declare_subscriber(key, zenoh.handlers.RingChannel(ring))
-        return self.session.declare_subscriber(key, self._guard(callback))
+        return self.session.declare_subscriber(key, self._guard(callback, key))
 
-    def _guard(self, callback):
+    def _guard(self, callback, sub_key: str = ""):
         def run(sample):
             try:
                 callback(sample)
             except ContractError as e:
-                self.bad_input(str(sample.key_expr), e)
+                self.bad_input(str(sample.key_expr), e, kind=sub_key)
             except Exception:  # a bug in a callback must not kill Zenoh's thread
                 self.count("callback_errors")
                 self.log.exception("callback on %s failed", sample.key_expr)
@@ -204,10 +204,10 @@ class Node:
         with self._lock:
             self.counters[name] = self.counters.get(name, 0) + n
 
-    def bad_input(self, where: str, err: Exception) -> None:
-        """Count and log (rate-limited) one bad payload; the service carries on."""
+    def bad_input(self, where: str, err: Exception, kind: str = "") -> None:
+        """Count and log (rate-limited per subscription) one bad payload; the service carries on."""
         self.count("bad_msgs")
-        self.rlog(logging.WARNING, "bad:" + where, f"bad message on {where}: {err}")
+        self.rlog(logging.WARNING, "bad:" + (kind or where), f"bad message on {where}: {err}")
 
     def status_due(self, now: float | None = None) -> bool:
         now = time.monotonic() if now is None else now

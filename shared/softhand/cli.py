@@ -150,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("file")
     p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--force", action="store_true", help="replay even though a board (or sim-board) runs on this hand")
 
     p = sub.add_parser("view", help="open a recording in the Rerun viewer")
     _common(p)

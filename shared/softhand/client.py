@@ -11,6 +11,8 @@ import sys
 import threading
 import time
 
+import zenoh
+
 from .bus import live_services, open_session
 from .contract import (FINGERS, BoardStatus, ContractError, FingerCmd, FingerControl, Keys, ServiceStatus)
 
@@ -216,7 +218,8 @@ def _send(args, cmds: dict[int, FingerCmd]) -> int:
     answers = _Answers(session, keys, list(cmds))
     rc = 0
     try:
-        pubs = {i: session.declare_publisher(keys.cmd(i)) for i in cmds}
+        pubs = {i: session.declare_publisher(keys.cmd(i), congestion_control=zenoh.CongestionControl.BLOCK)
+                for i in cmds}
         bases, since = {}, {}
         t_base = time.monotonic() + 0.25
         for i in cmds:  # a control message before the command: its counters are the baseline

@@ -321,6 +321,17 @@ def hand_from_dict(data: dict, path: str | os.PathLike = "<dict>") -> HandConfig
     if cfg.control.approach_max_duty_pct > lim.max_duty_pct:
         raise ConfigError(path, "control.approach_max_duty_pct", cfg.control.approach_max_duty_pct,
                           f"<= limits.max_duty_pct ({lim.max_duty_pct})")
+    # the safety chain's timing must nest, or the watchdogs trip during normal work
+    period_ms = 1000.0 / cfg.rates.sensor_hz
+    if 2 * cfg.serial.keepalive_ms > lim.board_watchdog_ms:
+        raise ConfigError(path, "serial.keepalive_ms", cfg.serial.keepalive_ms,
+                          f"<= half of limits.board_watchdog_ms ({lim.board_watchdog_ms}): two keep-alives per window")
+    if lim.duty_stale_ms < 2 * max(50.0, period_ms):
+        raise ConfigError(path, "limits.duty_stale_ms", lim.duty_stale_ms,
+                          f">= {2 * max(50.0, period_ms):g} (two controller keep-alives of 50 ms or sensor periods)")
+    if lim.state_stale_ms < 2 * period_ms:
+        raise ConfigError(path, "limits.state_stale_ms", lim.state_stale_ms,
+                          f">= {2 * period_ms:g} (two sensor periods at rates.sensor_hz {cfg.rates.sensor_hz})")
     if cfg.serial.reconnect_min_s > cfg.serial.reconnect_max_s:
         raise ConfigError(path, "serial.reconnect_min_s", cfg.serial.reconnect_min_s, "<= serial.reconnect_max_s")
     chans = []

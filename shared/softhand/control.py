@@ -234,8 +234,8 @@ class FingerLogic:
         if m == "reset":
             was = self.fault
             self.latched = False
-            if not self.stale:
-                self.fault = ""
+            # a reset clears the latched fault; a stale input stays reported until fresh state
+            self.fault = FAULT_STALE if self.stale else ""
             self._enter("idle", f"reset{src}" + (f" (cleared {was})" if was else ""))
         elif m == "idle":
             self._enter("idle", f"idle{src}")
@@ -313,6 +313,8 @@ class FingerLogic:
         if prev is None:
             return self.sensor_period_s
         dt = (state.t_ns - prev.t_ns) * 1e-9
+        if dt == 0.0:
+            return 0.0  # frames read in one batch share t_ns: the first one's dt covered the gap
         if not 0.0 < dt <= self.limits.state_stale_ms / 1000.0:
             return self.sensor_period_s
         return dt

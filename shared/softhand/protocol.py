@@ -222,6 +222,8 @@ def decode_raw(raw: bytes, n_fingers: int) -> tuple[int, Message]:
         return seq, Duty(duty)
     if typ == T_STATUS:
         vals = struct.unpack(f"<IBHHH{n}H", body)
+        if any(d > DUTY_FULL for d in vals[5:]):
+            raise ProtocolError("range", f"status duty above {DUTY_FULL}: {vals[5:]}")
         return seq, Status(vals[0], vals[1], vals[2], vals[3], vals[4], tuple(vals[5:]))
     if typ == T_HELLO:
         pv, nf, rate, kind = struct.unpack_from("<BBHB", body)
