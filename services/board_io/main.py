@@ -63,6 +63,7 @@ class BoardIo:
         self.duties = DutyTable(self.n, cfg.limits.max_duty_pct, cfg.limits.duty_stale_ms)
         self.keepalive_ns = int(s.keepalive_ms * 1e6)
         self.unwrap = SeqUnwrapper()
+        self._non_sensor_frames = 0  # STATUS/HELLO/... frames seen: SensorFrame.seq skips none of them
         self.lat_sensor = LatencyStats()  # serial write - t_ns of the sensor frame the duty answers
         self.lat_pub = LatencyStats()  # serial write - t_pub_ns (one bus hop)
         # raw samples for tools/bench_latency.py (env SOFTHAND_LATENCY_LOG; None = off)
@@ -226,8 +227,13 @@ class BoardIo:
         for seq16, msg in msgs:
             seq = self.unwrap(seq16)
             if isinstance(msg, p.Sensors):
-                self._publish_sensors(seq, t_ns, msg)
-            elif isinstance(msg, p.Status):
+                # SensorFrame.seq numbers sensor frames only: the board's counter minus the
+                # other frames it sent, so a consumer sees +1 per frame and a gap only where
+                # a frame was really lost (on the link, or rejected here).
+                self._publish_sensors(seq - self._non_sensor_frames, t_ns, msg)
+                continue
+            self._non_sensor_frames += 1
+            if isinstance(msg, p.Status):
                 old = self.board_status
                 self.board_status = msg
                 if old is None or old.flags != msg.flags or old.watchdog_trips != msg.watchdog_trips:

@@ -102,6 +102,10 @@ def test_handshake_and_sensor_stream(rig):
     assert abs(len(got) - (n1 - n0)) <= 3, (len(got), n1 - n0)
     seqs = [m.seq for m in got]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    # sensor frames are numbered on their own: the STATUS frames between them leave no gap
+    # (one jump allowed: the sensor publisher drops on congestion by design)
+    steps = [b - a for a, b in zip(seqs, seqs[1:])]
+    assert sum(d != 1 for d in steps) <= 1, steps
     m = got[-1]
     assert m.flex_adc == [100, 200, 300] and m.pressure_adc == [512] * 3
     assert m.pressure_kpa[0] == pytest.approx((512 / 1023 - 0.04) / 0.009, rel=1e-6)
