@@ -2,7 +2,8 @@
 
 One private simulated hand (router, sim-board, board-io, force-estimator, three
 finger-controllers, each its own process, on a free loopback port) is started
-once and shared by every part: a quick calibration (its model is then used by
+once and shared by every part (a second one runs the step response and the contact
+switch beside the others; `--lanes 1` keeps to one hand): a quick calibration (its model is then used by
 everything after it), estimation accuracy at 3 distances, one step-response
 repetition with short holds, the contact switch, safe grasping with 2 trials per
 set-point on a subset of the set-points (and the fixed-duty baseline), and the
@@ -86,7 +87,11 @@ def demo(args) -> int:
     args = argparse.Namespace(**{**vars(args), "sim": True})
     root = all_exp.root_dir(args, "demo")
     t0 = time.monotonic()
-    done = all_exp.run_plan(args, root, plan(args), "demo")
+    lanes = getattr(args, "lanes", None) or 2
+    if lanes == 2:  # step response and contact switch on a second simulated hand, beside the rest
+        done = all_exp.run_lanes(args, root, plan(args), "demo")
+    else:
+        done = all_exp.run_plan(args, root, plan(args), "demo")
     wall = time.monotonic() - t0
     all_exp.write_reproduction(root, done, wall, "demo")
     _print_summary(root, done, wall)

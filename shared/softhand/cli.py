@@ -127,6 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
     _experiment_args(p)
     p.add_argument("--fingers", default="1,2,3", help="calibration: fingers")
     p.add_argument("--reps", type=int, default=None, help="calibration: ramps; step-response: repetitions")
+    p.add_argument("--parallel-profiles", action="store_true",
+                   help="step-response: run the two gain profiles at once, the second on another finger "
+                        "(halves the wall time; `experiment all --sim` does this)")
+    p.add_argument("--lanes", type=int, default=None,
+                   help="all --sim: simulated hands running experiments side by side (default 2; 1 = one hand)")
     p.add_argument("--pressure-kpa", type=float, default=60.0, help="calibration: peak pressure")
     p.add_argument("--distances", default=None, help="estimation-accuracy: mm, comma list")
     p.add_argument("--reference-n", type=float, default=2.0, help="estimation-accuracy: scale reading")
@@ -145,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("--out", default=None)
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--lanes", type=int, choices=(1, 2), default=2,
+                   help="simulated hands side by side (2: step response and contact switch on a second hand)")
 
     p = sub.add_parser("replay", help="publish recorded board/sensors frames with their timing")
     _common(p)

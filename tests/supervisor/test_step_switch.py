@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from softhand import contract as C
-from softhand_services.supervisor.experiments.step_response import moving_average, pool, segment_metrics
+from softhand_services.supervisor.experiments.step_response import finger_plan, moving_average, pool, segment_metrics
 
 pytestmark = pytest.mark.sim  # end to end on the simulated hand (default run)
 
@@ -38,6 +38,15 @@ def test_segment_metrics_on_a_synthetic_first_order_step():
     assert ma[-1] == 3.0 and ma[1] == 1.0 and ma[0] == 0.0
 
 
+def test_finger_plan():
+    assert finger_plan(3, ["sim", "paper"], False) == [{3: "sim"}, {3: "paper"}]
+    assert finger_plan(3, ["sim", "paper"], True) == [{3: "sim", 2: "paper"}]
+    assert finger_plan(1, ["sim", "paper"], True) == [{1: "sim", 2: "paper"}]
+    assert finger_plan(3, ["sim"], True) == [{3: "sim"}]
+    with pytest.raises(ValueError):
+        finger_plan(3, ["a", "b", "c"], True)
+
+
 def _check_profile(pm, settle_max, rms_max):
     assert pm["settled_all"], pm
     assert pm["settling_time_s"] is not None and pm["settling_time_s"] < settle_max
@@ -48,18 +57,23 @@ def _check_profile(pm, settle_max, rms_max):
 @pytest.mark.timeout(90)
 def test_step_response_short_run(tmp_path):
     out = tmp_path / "step"
-    p = _run(["experiment", "step-response", "--sim", "--reps", "1", "--duration-scale", "0.02", "--gains", "sim",
-              "--out", str(out), "--calibration-dir", str(tmp_path / "cal"), "--seed", "2"], 85)
+    """Both gain profiles at once (--parallel-profiles): the hand's on finger 3, the paper's on finger 2."""
+    p = _run(["experiment", "step-response", "--sim", "--reps", "1", "--duration-scale", "0.02",
+              "--parallel-profiles", "--out", str(out), "--calibration-dir", str(tmp_path / "cal"), "--seed", "2"], 85)
     assert p.returncode == 0, p.stdout[-4000:] + p.stderr[-4000:]
     doc = json.loads((out / "results.json").read_text())
     m = doc["metrics"]
-    assert doc["complete"] and m["profile"] == "sim" and list(m["profiles"]) == ["sim"]
+    assert doc["complete"] and m["profile"] == "sim" and list(m["profiles"]) == ["sim", "paper"]
+    assert m["parallel_profiles"] and m["profile_fingers"] == {"sim": 3, "paper": 2}
+    assert m["profiles"]["sim"]["finger"] == 3 and m["profiles"]["paper"]["finger"] == 2
+    assert len(m["profiles"]["paper"]["repetitions"]) == 1 and m["profiles"]["paper"]["kp"] == 10.0
     for k in ("rms_error_n", "settling_time_s", "overshoot_n", "steady_state_error_n", "duty_range_pct",
               "settling_band", "per_repetition"):
         assert k in m, k
     _check_profile(m["profiles"]["sim"], 1.5, 0.3)
     assert len(m["per_repetition"]) == 1 and len(m["per_repetition"][0]["segments"]) == 2
-    assert (out / "step-response-sim.png").exists() and (out / "report.md").exists()
+    assert (out / "step-response-sim.png").exists() and (out / "step-response-paper.png").exists()
+    assert (out / "report.md").exists()
 
 
 @pytest.mark.timeout(90)

@@ -22,6 +22,7 @@ import datetime as _dt
 import json
 import math
 import os
+import signal
 import sys
 import time
 from contextlib import contextmanager
@@ -68,7 +69,7 @@ def private_hand(base, root: Path, label: str = "all"):
     cal = getattr(base, "calibration_dir", None)
     cal_dir = Path(cal).resolve() if cal else root / "sim-calibration"
     cal_dir.mkdir(parents=True, exist_ok=True)
-    log_path = root / "services.log"
+    log_path = root / ("services.log" if label in ("all", "demo") else f"services-{label}.log")
     log = open(log_path, "a", buffering=1)
     say(f"[{label}] starting the simulated hand on {endpoint} (service logs in {log_path})")
     t0 = time.monotonic()
@@ -121,12 +122,16 @@ def full_plan(args) -> list[tuple[str, dict]]:
     ]
 
 
-def run_plan(args, root: Path, plan, label: str) -> dict[str, dict]:
-    """Run every (name, overrides) of the plan on one hand; stops at Ctrl-C."""
+def run_plan(args, root: Path, plan, label: str, extra: dict | None = None, t0: float | None = None,
+             keep: dict | None = None, result_path: Path | None = None) -> dict[str, dict]:
+    """Run every (name, overrides) of the plan on one hand; stops at Ctrl-C.
+
+    extra: the bus overrides of a hand already up (else --sim starts a private one); keep: runs done
+    before (for REPRODUCTION.md written after each experiment); result_path: also write the runs there."""
     from ..framework import say
 
     done: dict[str, dict] = {}
-    t0 = time.monotonic()
+    t0 = time.monotonic() if t0 is None else t0
 
     def go(extra: dict):
         for name, over in plan:
@@ -136,10 +141,16 @@ def run_plan(args, root: Path, plan, label: str) -> dict[str, dict]:
             r = run_one(name, a)
             done[name] = r
             say(f"[{label}] {name}: rc {r['rc']}, {r['wall_s']:.1f} s")
-            write_reproduction(root, done, time.monotonic() - t0, label)
+            if result_path is not None:
+                _write_done(result_path, done)
+            else:
+                write_reproduction(root, {**(keep or {}), **done}, time.monotonic() - t0, label)
             if r["rc"] == 130:
                 break
 
+    if extra is not None:
+        go(extra)
+        return done
     if getattr(args, "sim", False):
         t_up = time.monotonic()
         with private_hand(args, root, label) as extra:
@@ -147,6 +158,94 @@ def run_plan(args, root: Path, plan, label: str) -> dict[str, dict]:
             go(extra)
     else:
         go({})
+    if result_path is None:
+        write_reproduction(root, done, time.monotonic() - t0, label)
+    return done
+
+
+#: with --sim and 2 lanes: the second simulated hand runs these (after the calibration, whose model
+#: files both hands share); the first hand runs everything else. Split so that both lanes take about as
+#: long at the paper's sizes (lane B ~12 min: step response with both profiles at once; lane A ~15 min).
+LANE_B = ("step-response", "contact-switch")
+LANE_B_OVERRIDES = {"step-response": {"parallel_profiles": True}}
+LANE_B_GRACE_S = 60.0  # after Ctrl-C: lane B vents and writes its partial results within this
+
+
+def _lane_child(base: dict, root: str, plan: list, label: str, log_path: str, result_path: str) -> None:
+    """Entry of the second lane's process (multiprocessing spawn): its own simulated hand, its own log."""
+
+    fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    sys.stdout = open(1, "w", buffering=1, closefd=False)
+    sys.stderr = open(2, "w", buffering=1, closefd=False)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    args = argparse.Namespace(**base)
+    done = run_plan(args, Path(root), plan, label, result_path=Path(result_path))
+    _write_done(Path(result_path), done)
+
+
+def _write_done(path: Path, done: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(done, default=str))
+    os.replace(tmp, path)
+
+
+def run_lanes(args, root: Path, plan, label: str = "all") -> dict[str, dict]:
+    """Calibration first, then two simulated hands side by side: this process runs lane A, a spawned
+    process lane B (LANE_B) on a second private hand with the same calibration. Wall time is the longer
+    lane, not the sum. Ctrl-C reaches both (one process group): each vents its hand and writes partials."""
+    import multiprocessing as mp
+
+    from ..framework import say
+
+    cal_dir = Path(getattr(args, "calibration_dir", None) or root / "sim-calibration").resolve()
+    cal_dir.mkdir(parents=True, exist_ok=True)
+    args = argparse.Namespace(**{**vars(args), "calibration_dir": str(cal_dir)})
+    first = [(n, o) for n, o in plan if n == "calibration"]
+    lane_a = [(n, o) for n, o in plan if n != "calibration" and n not in LANE_B]
+    lane_b = [(n, {**o, **LANE_B_OVERRIDES.get(n, {})}) for n, o in plan if n in LANE_B]
+    t0 = time.monotonic()
+    done: dict[str, dict] = {}
+    result_b = root / ".lane-b.json"
+    log_b = root / "lane-b.log"
+    child = None
+    try:
+        with private_hand(args, root, label) as extra:
+            done["_stack"] = {"wall_s": round(time.monotonic() - t0, 1)}
+            done.update(run_plan(args, root, first, label, extra=extra, t0=t0))
+            if (done.get("calibration") or {}).get("rc", 0) == 0 and lane_b:
+                base = {k: v for k, v in vars(args).items() if not callable(v)}
+                base["sim"] = True
+                ctx = mp.get_context("spawn")
+                child = ctx.Process(target=_lane_child, name="softhand-lane-b",
+                                    args=(base, str(root), lane_b, "lane-b", str(log_b), str(result_b)))
+                child.start()
+                say(f"[{label}] lane B ({', '.join(n for n, _ in lane_b)}) runs on a second simulated hand; "
+                    f"its log: {log_b}")
+            done.update(run_plan(args, root, lane_a, label, extra=extra, t0=t0, keep=done))
+    except KeyboardInterrupt:
+        say(f"[{label}] interrupted")
+        done["_interrupted"] = {"wall_s": 0.0}
+        if child is not None and child.is_alive():
+            os.kill(child.pid, signal.SIGINT)
+    finally:
+        if child is not None:
+            if any((r or {}).get("rc") == 130 for r in done.values() if isinstance(r, dict)) and child.is_alive():
+                os.kill(child.pid, signal.SIGINT)  # interrupted here (maybe not from a terminal): lane B too
+            if child.is_alive():
+                say(f"[{label}] waiting for lane B ({log_b}) ...")
+            child.join(LANE_B_GRACE_S if done.get("_interrupted") else None)
+            if child.is_alive():
+                child.terminate()
+                child.join(10)
+            try:
+                lane = json.loads(result_b.read_text())
+                done.update({k: {**v, "lane": "B"} for k, v in lane.items() if not k.startswith("_")})
+                if "_stack" in lane:
+                    done["_stack_b"] = lane["_stack"]
+            except (OSError, ValueError) as e:
+                say(f"[{label}] lane B wrote no results ({e}); exit code {child.exitcode}")
     write_reproduction(root, done, time.monotonic() - t0, label)
     return done
 
@@ -154,7 +253,15 @@ def run_plan(args, root: Path, plan, label: str) -> dict[str, dict]:
 def main(args) -> int:
     root = root_dir(args, "all")
     t0 = time.monotonic()
-    done = run_plan(args, root, full_plan(args), "all")
+    lanes = getattr(args, "lanes", None) or (2 if getattr(args, "sim", False) else 1)
+    if lanes not in (1, 2):
+        raise SystemExit(f"--lanes {lanes}: expected 1 or 2")
+    if lanes == 2 and not getattr(args, "sim", False):
+        raise SystemExit("--lanes 2 needs --sim: a real hand runs one experiment at a time")
+    if lanes == 2:
+        done = run_lanes(args, root, full_plan(args), "all")
+    else:
+        done = run_plan(args, root, full_plan(args), "all")
     wall = time.monotonic() - t0
     write_reproduction(root, done, wall, "all")
     print(f"[all] done in {wall / 60:.1f} min; REPRODUCTION.md in {root}", flush=True)
@@ -367,6 +474,13 @@ def write_reproduction(root: Path, done: dict, wall_s: float, label: str = "all"
     st = done.get("_stack")
     if st:
         L.append(f"| (simulated hand start) | ok | {st['wall_s']:.1f} s | `services.log` |")
+    st = done.get("_stack_b")
+    if st:
+        L.append(f"| (second simulated hand start, lane B) | ok | {st['wall_s']:.1f} s | `services-lane-b.log` |")
+    lane_b = [n for n in ORDER if (done.get(n) or {}).get("lane") == "B"]
+    if lane_b:
+        L += ["", f"Lane B ({', '.join(lane_b)}) ran on a second simulated hand beside the others (same calibration "
+              "model files), so the total wall time is less than the sum of the parts."]
     L += ["", f"Total wall time: {wall_s:.1f} s ({wall_s / 60:.1f} min) on {os.cpu_count()} CPU(s).", ""]
     p = root / "REPRODUCTION.md"
     tmp = root / ".REPRODUCTION.md.tmp"

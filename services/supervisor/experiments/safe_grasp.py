@@ -47,6 +47,9 @@ PRESHAPE_PCT = 20.0
 #: shake after the 1 s lift (the paper: "shook it randomly", no duration). The sim draws each trial's peak
 #: acceleration once, so a longer shake adds little risk of a drop; 1 s keeps 180 grasps near 11 minutes
 SHAKE_S = 1.0
+#: a force-controlled finger held at the duty limit, still short of its target, for this long: the target is
+#: out of reach (e.g. 4 N on a cup that has yielded); the grasp is lifted as it is ("target not reached")
+SATURATED_S = 1.0
 PHASES: list[dict] = []  # wall time of each trial's phases (this process), for metrics.phase_mean_s
 
 
@@ -128,12 +131,21 @@ def grasp_force(sup, force_n: float, o: dict) -> dict:
     deadline = t0 + o["settle_timeout_s"]
     reached = False
     active: set[int] = set()
+    pinned_since = None
+    max_duty = sup.cfg.limits.max_duty_pct
     while time.monotonic() < deadline:
         sup.check()
         cs = [sup.control(i) for i in FINGERS]
         good = all(c is not None and c.mode == "force" and abs(c.error_n) <= tolerance_n(tg[i])
                    for i, c in zip(FINGERS, cs))
         now = time.monotonic()
+        # a finger pinned at the duty limit below its target cannot get there (a yielded cup): lift as it is
+        # after SATURATED_S instead of waiting out settle_timeout_s
+        pinned = any(c is not None and c.mode == "force" and c.duty_pct >= max_duty - 0.5 and c.error_n > 0
+                     for c in cs)
+        pinned_since = (pinned_since or now) if pinned else None
+        if pinned_since is not None and now - pinned_since >= SATURATED_S:
+            break
         if good:
             if ok_since is None:
                 ok_since = now

@@ -161,72 +161,109 @@ def with_retries(fn, prog, label: str, retries: list):
                 raise
 
 
-def wait_returned(sup: Supervisor, finger: int, timeout_s: float = 3.0) -> None:
-    sup.wait_for(lambda: sup.state(finger).bend_deg < 2.0 and (sup.pressure_kpa(finger) or 0.0) < 3.0, timeout_s)
+def wait_returned(sup: Supervisor, finger, timeout_s: float = 3.0) -> None:
+    fingers = [finger] if isinstance(finger, int) else list(finger)
+    sup.wait_for(lambda: all(sup.state(i).bend_deg < 2.0 and (sup.pressure_kpa(i) or 0.0) < 3.0 for i in fingers),
+                 timeout_s)
 
 
-def hold_pressure(sup: Supervisor, finger: int, kpa: float, timeout_s: float = 4.0) -> float:
-    """Duty mode, closed loop on the chamber pressure until it holds `kpa`; returns the duty."""
+def hold_pressure(sup: Supervisor, finger, kpa: float, timeout_s: float = 4.0):
+    """Duty mode, closed loop on the chamber pressure until it holds `kpa`; returns the duty.
+
+    `finger` may be a list: every finger is brought to `kpa` at once and a {finger: duty} dict returned."""
+    fingers = [finger] if isinstance(finger, int) else list(finger)
     max_duty = sup.cfg.limits.max_duty_pct
-    duty, t0, inside_since = 0.0, time.monotonic(), None
+    duty = {i: 0.0 for i in fingers}
+    reached = {i: False for i in fingers}
+    t0 = time.monotonic()
+    inside_since = None
     ramp_rate = 80.0  # %/s until the pressure first reaches the target
-    reached = False
     last = t0
     while True:
         sup.check()
         now = time.monotonic()
         dt, last = now - last, now
-        p = sup.pressure_kpa(finger) or 0.0
-        if not reached:
-            duty = min(duty + ramp_rate * dt, max_duty)
-            reached = p >= kpa
-        else:
-            duty = float(np.clip(duty + 4.0 * (kpa - p) * dt, 0.0, max_duty))  # %/s per kPa
-        sup.command(finger, "duty", duty_pct=duty)
-        if abs(p - kpa) < 2.0:
+        inside = True
+        for i in fingers:
+            p = sup.pressure_kpa(i) or 0.0
+            if not reached[i]:
+                duty[i] = min(duty[i] + ramp_rate * dt, max_duty)
+                reached[i] = p >= kpa
+            else:
+                duty[i] = float(np.clip(duty[i] + 4.0 * (kpa - p) * dt, 0.0, max_duty))  # %/s per kPa
+            sup.command(i, "duty", duty_pct=duty[i])
+            inside &= abs(p - kpa) < 2.0
+        if inside:
             inside_since = inside_since or now
             if now - inside_since > 0.3:
-                return duty
+                break
         else:
             inside_since = None
         if now - t0 > timeout_s:
-            return duty
+            break
         sup.sleep(0.02)
+    return duty[finger] if isinstance(finger, int) else duty
 
 
-def one_repetition(sup: Supervisor, finger: int, profile: str, hold_s: float, distance_mm: float,
-                   rep: int) -> dict:
+def one_repetition_many(sup: Supervisor, assign: dict[int, str], hold_s: float, distance_mm, rep: int) -> dict:
+    """One repetition on every finger of `assign` ({finger: gain profile}) at once: each presses the can
+    (its own contact: the fingers do not load each other on a rigid object), steps 0 -> 3 -> 2 N with
+    its own profile. Returns {finger: repetition result}."""
+    fingers = sorted(assign)
     sup.vent_all()
-    wait_returned(sup, finger)
+    wait_returned(sup, fingers)
+    who = ", ".join(str(i) for i in fingers)
     sup.place("spray-can", distance_mm=distance_mm, trial_seed=sup.seed(),
-              text=f"Place a solid object (spray can) against finger {finger}")
+              text=f"Place a solid object (spray can) against finger(s) {who}")
     with sup.capture() as cap:
         t_start = cap.mark("duty to 65 kPa")
-        duty65 = hold_pressure(sup, finger, PRESSURE_KPA)
-        contact = sup.wait_for(lambda: sup.state(finger).contact, 2.0)
-        f0 = sup.state(finger).force_contact_n
+        duty65 = hold_pressure(sup, fingers, PRESSURE_KPA)
+        sup.wait_for(lambda: all(sup.state(i).contact for i in fingers), 2.0)
+        contact = {i: bool(sup.state(i).contact) for i in fingers}
+        f0 = {i: sup.state(i).force_contact_n for i in fingers}
         cmds = []
         for target in STEPS_N:
             cmds.append((cap.mark(f"force {target:g} N"), target))
-            sup.command(finger, "force", target_n=target, profile=profile)
+            for i in fingers:
+                sup.command(i, "force", target_n=target, profile=assign[i])
             sup.sleep(hold_s)
         t_end = cap.now_s()
     sup.vent_all()
-    st = cap.arrays("state", finger=finger)
-    du = cap.arrays("duty", finger=finger)
-    tr = cap.arrays("truth", finger=finger)
-    check_not_vented(cap.arrays("control", finger=finger), cmds[0][0] + 0.05, t_end)
-    segs = []
-    prev = 0.0
-    for k, (t_cmd, target) in enumerate(cmds):
-        t_next = cmds[k + 1][0] if k + 1 < len(cmds) else t_end
-        segs.append(segment_metrics(st["t_s"], st["force_contact_n"], target, t_cmd, t_next, prev,
-                                    du["t_s"], du["duty_pct"], tr["t_s"], tr["force_contact_n"]))
-        prev = target
-    trace = {"t": st["t_s"], "force": st["force_contact_n"], "duty_t": du["t_s"], "duty": du["duty_pct"],
-             "true_t": tr["t_s"], "true": tr["force_contact_n"], "cmds": cmds, "t_start": t_start, "t_end": t_end}
-    return {"rep": rep, "duty_65kpa_pct": duty65, "contact_at_65kpa": bool(contact), "force_at_65kpa_n": f0,
-            "segments": segs, "_trace": trace}
+    out = {}
+    for finger in fingers:
+        st = cap.arrays("state", finger=finger)
+        du = cap.arrays("duty", finger=finger)
+        tr = cap.arrays("truth", finger=finger)
+        check_not_vented(cap.arrays("control", finger=finger), cmds[0][0] + 0.05, t_end)
+        segs = []
+        prev = 0.0
+        for k, (t_cmd, target) in enumerate(cmds):
+            t_next = cmds[k + 1][0] if k + 1 < len(cmds) else t_end
+            segs.append(segment_metrics(st["t_s"], st["force_contact_n"], target, t_cmd, t_next, prev,
+                                        du["t_s"], du["duty_pct"], tr["t_s"], tr["force_contact_n"]))
+            prev = target
+        trace = {"t": st["t_s"], "force": st["force_contact_n"], "duty_t": du["t_s"], "duty": du["duty_pct"],
+                 "true_t": tr["t_s"], "true": tr["force_contact_n"], "cmds": cmds, "t_start": t_start,
+                 "t_end": t_end}
+        out[finger] = {"rep": rep, "finger": finger, "duty_65kpa_pct": duty65[finger],
+                       "contact_at_65kpa": contact[finger], "force_at_65kpa_n": f0[finger], "segments": segs,
+                       "_trace": trace}
+    return out
+
+
+#: with --parallel-profiles, the second gain profile runs on this finger while the first runs on --finger
+PARALLEL_FINGER = {1: 2, 2: 1, 3: 2}
+
+
+def finger_plan(finger: int, profiles: list[str], parallel: bool) -> list[dict[int, str]]:
+    """The order of work: a list of {finger: profile} rounds; each round runs `reps` repetitions.
+    Sequential (the default): every profile on `finger`, one after the other. Parallel: every profile
+    in one round, the first on `finger`, the second on PARALLEL_FINGER[finger] (at most two)."""
+    if not parallel or len(profiles) < 2:
+        return [{finger: p} for p in profiles]
+    if len(profiles) > 2:
+        raise ValueError(f"--parallel-profiles runs at most two profiles at once, got {profiles}")
+    return [{finger: profiles[0], PARALLEL_FINGER[finger]: profiles[1]}]
 
 
 def target_trace(t, cmds):
@@ -242,35 +279,48 @@ def run(sup: Supervisor, results, args) -> None:
     hold_s = sup.scaled(HOLD_S, MIN_HOLD_S)
     distance = CAN_DISTANCE_MM
     profiles = profiles_to_run(sup, args)
+    parallel = bool(getattr(args, "parallel_profiles", False))
+    rounds = finger_plan(finger, profiles, parallel)
     m = results.metrics
     m.update({"finger": finger, "reps": reps, "hold_s": hold_s, "steps_n": list(STEPS_N),
               "pressure_kpa": PRESSURE_KPA, "settling_band": SETTLING_BAND, "object": "spray-can",
-              "distance_mm": distance, "profiles_run": profiles})
-    m["calibration"] = ensure_calibrated(sup, results, [finger])
+              "distance_mm": distance, "profiles_run": profiles, "parallel_profiles": parallel and len(rounds) == 1
+              and len(profiles) > 1, "profile_fingers": {p: f for rd in rounds for f, p in rd.items()}})
+    m["calibration"] = ensure_calibrated(sup, results, sorted({f for rd in rounds for f in rd}))
     prog = Progress(reps * len(profiles), "step-response", stop=sup.stop)
     m["profiles"] = {}
+    by_prof: dict[str, list] = {p: [] for p in profiles}
+    retries: dict[str, list] = {p: [] for p in profiles}
+    for rd in rounds:
+        label = " + ".join(f"{p} (finger {f})" for f, p in rd.items()) if len(rd) > 1 else next(iter(rd.values()))
+        for r in range(reps):
+            got = with_retries(lambda: one_repetition_many(sup, rd, hold_s, distance, r + 1), prog,
+                               f"{label} rep {r + 1}", retries[next(iter(rd.values()))])
+            for f, prof in rd.items():
+                rr = got[f]
+                by_prof[prof].append(rr)
+                s1 = rr["segments"][0]
+                prog.step(f"{prof} rep {r + 1} (finger {f}): 3 N settles in {_fmt(s1.get('settling_time_s'), 's')}, "
+                          f"RMS {_fmt(s1.get('rms_error_n'), 'N')}; 2 N settles in "
+                          f"{_fmt(rr['segments'][1].get('settling_time_s'), 's')}")
+    if len(rounds) == 1 and len(profiles) > 1:  # one retry list per round: share it
+        for p in profiles[1:]:
+            retries[p] = retries[profiles[0]]
     for prof in profiles:
         kp, ki = sup.gains(prof)
-        reps_out, retries = [], []
-        for r in range(reps):
-            rr = with_retries(lambda: one_repetition(sup, finger, prof, hold_s, distance, r + 1), prog,
-                              f"{prof} rep {r + 1}", retries)
-            reps_out.append(rr)
-            s1 = rr["segments"][0]
-            prog.step(f"{prof} rep {r + 1}: 3 N settles in {_fmt(s1.get('settling_time_s'), 's')}, "
-                      f"RMS {_fmt(s1.get('rms_error_n'), 'N')}; 2 N settles in "
-                      f"{_fmt(rr['segments'][1].get('settling_time_s'), 's')}")
+        reps_out = by_prof[prof]
+        pf = reps_out[0]["finger"]
         allsegs = [s for rr in reps_out for s in rr["segments"]]
         per_rep = []
         for rr in reps_out:
             segs = [dict(s) for s in rr["segments"]]
             pr = pool(segs)
-            pr.update(rep=rr["rep"], duty_65kpa_pct=rr["duty_65kpa_pct"], force_at_65kpa_n=rr["force_at_65kpa_n"],
-                      contact_at_65kpa=rr["contact_at_65kpa"],
+            pr.update(rep=rr["rep"], finger=rr["finger"], duty_65kpa_pct=rr["duty_65kpa_pct"],
+                      force_at_65kpa_n=rr["force_at_65kpa_n"], contact_at_65kpa=rr["contact_at_65kpa"],
                       segments=[{k: v for k, v in s.items() if k != "_err"} for s in segs])
             per_rep.append(pr)
         pooled = pool(allsegs)
-        pooled.update(kp=kp, ki=ki, repetitions=per_rep, retries=retries)
+        pooled.update(kp=kp, ki=ki, finger=pf, repetitions=per_rep, retries=retries[prof])
         m["profiles"][prof] = pooled
         tr = reps_out[0]["_trace"]
         t0 = tr["cmds"][0][0] - 1.0
@@ -279,9 +329,9 @@ def run(sup: Supervisor, results, args) -> None:
                                   duty=(tr["duty_t"][tr["duty_t"] >= t0] - t0 - 1.0, tr["duty"][tr["duty_t"] >= t0]),
                                   true_force=(tr["true_t"][tr["true_t"] >= t0] - t0 - 1.0,
                                               tr["true"][tr["true_t"] >= t0]) if sup.is_sim else None,
-                                  title=f"Step response, finger {finger}, profile {prof} (Kp {kp:g}, Ki {ki:g})")
+                                  title=f"Step response, finger {pf}, profile {prof} (Kp {kp:g}, Ki {ki:g})")
         results.plot(fig, f"step-response-{prof}")
-        say(f"[step-response] profile {prof}: RMS {_fmt(pooled['rms_error_n'], 'N')}, settling "
+        say(f"[step-response] profile {prof} (finger {pf}): RMS {_fmt(pooled['rms_error_n'], 'N')}, settling "
             f"{_fmt(pooled['settling_time_s'], 's')} (max {_fmt(pooled['settling_time_max_s'], 's')}), overshoot "
             f"{pooled['overshoot_n']:.3f} N")
     first = profiles[0]
