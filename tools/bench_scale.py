@@ -2,8 +2,10 @@
 """Scale: N simulated hands on one machine, each a full set of processes under its own hand id.
 
 Every hand is sim-board + board-io + force-estimator + 3 finger-controllers
-(softhand.launcher.Stack, hand_id=bench<i>), all on ONE router (the first stack
-starts it). Per N: CPU per process and per finger (/proc/<pid>/stat over the
+(softhand.launcher.Stack, hand_id=bench<i>), each with its own router on its own
+loopback port as `softhand up` runs a hand (--shared-router: all on one router, which
+the first stack starts). The bus mode is softhand.bus.bus_mode() (peer by default;
+SOFTHAND_BUS_MODE=client for the other). Per N: CPU per process and per finger (/proc/<pid>/stat over the
 measuring window), RSS and PSS per process (/proc/<pid>/statm, smaps_rollup),
 end-to-end latency p50/p99 (board-io's SOFTHAND_LATENCY_LOG, as bench_latency),
 frames answered later than one period, the controllers' own deadline misses and
@@ -156,7 +158,10 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--warmup-s", type=float, default=3.0)
     ap.add_argument("--zenoh-config", default=None)
-    ap.add_argument("--router-per-hand", action="store_true", help="one router per hand (own port) instead of one")
+    ap.add_argument("--router-per-hand", dest="router_per_hand", action="store_true", default=True,
+                    help="one router per hand, own port (the default: what `softhand up` does for each hand)")
+    ap.add_argument("--shared-router", dest="router_per_hand", action="store_false",
+                    help="every hand on one router (in peer mode gossip then links every peer of every hand)")
     ap.add_argument("--label", default="run")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()

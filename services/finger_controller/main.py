@@ -42,6 +42,10 @@ def _setting(cfg, name: str, default: str) -> str:
     return os.environ.get(f"SOFTHAND_CONTROL_{name.upper()}") or getattr(cfg.control, name, None) or default
 
 
+CONTROL_MAX_HZ = 100.0  # FingerControl rate cap: at 60 Hz every step, at 1 kHz every 10 ms (and on changes)
+CONTROL_MIN_PERIOD_S = 1.0 / CONTROL_MAX_HZ - 1e-4  # a 100 Hz loop's jitter must not halve it
+
+
 class FingerController:
     def __init__(self, node: Node, cfg, finger: int, drive: str = "state", transfer: str = "bumpless"):
         if drive not in DRIVES:
@@ -54,6 +58,8 @@ class FingerController:
         self.steps = 0
         self.last_pub = -1e9
         self.last_step = -1e9
+        self._ctl_key: tuple | None = None  # what the last FingerControl said (mode, contact, fault, ...)
+        self._ctl_t = -1e9
         self.latency_ms: deque[float] = deque(maxlen=2048)  # sensor frame t_ns -> duty t_pub_ns
         self.pub_duty = node.publisher(k.duty(finger), realtime=True)
         self.pub_control = node.publisher(k.control(finger), realtime=True)
@@ -111,11 +117,17 @@ class FingerController:
         t_pub = time.time_ns()
         self.pub_duty.put(FingerDuty(self.finger, out.seq, out.t_ns, out.duty_pct, out.mode, t_pub).encode())
         lg = self.logic
-        self.pub_control.put(FingerControl(
-            self.finger, out.seq, out.t_ns, out.mode, out.target_n, min(out.force_contact_n, 1000.0),
-            _clip(out.error_n, 1000.0), _clip(out.p_term), _clip(out.i_term), out.duty_pct, out.saturated,
-            out.contact, out.fault, out.event[:1024], lg.counters["cmds_accepted"], lg.counters["cmds_rejected"],
-            self.node.counters.get("bad_msgs", 0), lg.counters["stale_vents"]).encode())
+        # FingerControl (19 fields) is for people and the supervisor: at most CONTROL_MAX_HZ, except that a
+        # change of mode, contact, fault, event or command verdict goes out at once
+        key = (out.mode, out.contact, out.fault, out.event, out.saturated, lg.counters["cmds_accepted"],
+               lg.counters["cmds_rejected"])
+        if key != self._ctl_key or now - self._ctl_t >= CONTROL_MIN_PERIOD_S:
+            self._ctl_key, self._ctl_t = key, now
+            self.pub_control.put(FingerControl(
+                self.finger, out.seq, out.t_ns, out.mode, out.target_n, min(out.force_contact_n, 1000.0),
+                _clip(out.error_n, 1000.0), _clip(out.p_term), _clip(out.i_term), out.duty_pct, out.saturated,
+                out.contact, out.fault, out.event[:1024], lg.counters["cmds_accepted"], lg.counters["cmds_rejected"],
+                self.node.counters.get("bad_msgs", 0), lg.counters["stale_vents"]).encode())
         self.last_pub = now
         if out.fresh and out.t_ns:
             self.latency_ms.append((t_pub - out.t_ns) * 1e-6)

@@ -41,13 +41,15 @@ BUS_MODES = ("client", "peer")
 
 
 def bus_mode() -> str:
-    """How services join the bus: `client` of the router (default) or `peer` (env SOFTHAND_BUS_MODE).
+    """How services join the bus: `peer` (default) or `client` of the router (env SOFTHAND_BUS_MODE).
 
     peer: each service also listens on its own loopback port and links directly to the
     peers it learns of by gossip through the router (deploy/zenoh/peer.json5); one TCP
-    hop per message instead of two. docs/decisions/0007-latency.md has the measurements.
+    hop per message instead of two, and control data keeps flowing while the router
+    restarts. client: every message through the router (deploy/zenoh/service.json5).
+    docs/decisions/0011-peer-mode-default.md has the measurements and the trade-offs.
     """
-    m = (os.environ.get("SOFTHAND_BUS_MODE") or "client").strip().lower()
+    m = (os.environ.get("SOFTHAND_BUS_MODE") or "peer").strip().lower()
     if m not in BUS_MODES:
         raise ValueError(f"SOFTHAND_BUS_MODE={m!r}: expected one of {', '.join(BUS_MODES)}")
     return m

@@ -22,12 +22,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from softhand.bus import bus_mode
 from softhand.contract import (FINGERS, BoardStatus, ContractError, FingerCmd, FingerControl, FingerDuty,
                                FingerState, Keys, ServiceStatus, SimScene, SimTruth)
 
 REPO = Path(__file__).resolve().parents[2]
 SIM_HAND = REPO / "deploy" / "hands" / "sim.toml"
 VENT_BOUND_MS = 250.0
+HOLD_CHECK_S = 1.0  # peer_holds faults: the valves must stay open this long after the fault (lease ~1 s)
 GRASP = {1: 1.0, 2: 1.0, 3: 2.0}  # the paper's grasp: finger 3 at 2 N, fingers 1 and 2 at 1 N
 GRASP_DISTANCE_MM = [6.0, 6.0, 6.0]
 
@@ -342,6 +344,7 @@ class Fault:
     expect: str  # which rule vents it (documentation)
     bounded: bool = True  # the 250 ms bound applies (False: the world itself is frozen/dead)
     restarts: bool = True  # the launcher must report and restart target
+    peer_holds: bool = False  # in peer bus mode the control links bypass it: the grasp must hold, no vent
 
 
 def fault_matrix() -> list[Fault]:
@@ -352,13 +355,15 @@ def fault_matrix() -> list[Fault]:
         Fault("kill9:finger-controller-3", "kill9", "finger-controller-3", (3,), "board-io stale duty 200 ms"),
         Fault("kill9:force-estimator", "kill9", "force-estimator", all3, "controller stale state 100 ms"),
         Fault("kill9:board-io", "kill9", "board-io", all3, "board watchdog 200 ms"),
-        Fault("kill9:router", "kill9", "router", all3, "board-io stale duty 200 ms (bus gone)"),
+        Fault("kill9:router", "kill9", "router", all3, "client mode: board-io stale duty 200 ms (bus gone); "
+              "peer mode: the peer links carry on, the grasp holds", peer_holds=True),
         Fault("sigstop:finger-controller-1", "sigstop", "finger-controller-1", (1,), "board-io stale duty 200 ms"),
         Fault("sigstop:finger-controller-2", "sigstop", "finger-controller-2", (2,), "board-io stale duty 200 ms"),
         Fault("sigstop:finger-controller-3", "sigstop", "finger-controller-3", (3,), "board-io stale duty 200 ms"),
         Fault("sigstop:force-estimator", "sigstop", "force-estimator", all3, "controller stale state 100 ms"),
         Fault("sigstop:board-io", "sigstop", "board-io", all3, "board watchdog 200 ms"),
-        Fault("sigstop:router", "sigstop", "router", all3, "board-io stale duty 200 ms (bus silent)"),
+        Fault("sigstop:router", "sigstop", "router", all3, "client mode: board-io stale duty 200 ms (bus silent); "
+              "peer mode: the peer links carry on, the grasp holds", peer_holds=True),
         Fault("hangup:serial", "hangup", "board-io", all3, "board watchdog 200 ms (pty closed under board-io)",
               restarts=False),
         Fault("kill9:sim-board", "kill9", "sim-board", all3,
@@ -394,6 +399,7 @@ class FaultResult:
     alive_s: float | None = None  # fault -> service alive again
     recommand_s: float | None = None  # re-command -> grasp holding again
     recommandable: bool = False
+    held: bool = False  # peer_holds faults in peer mode: the valves never closed during HOLD_CHECK_S
     events: list[str] = field(default_factory=list)
     note: str = ""
 
@@ -450,7 +456,19 @@ def inject(rig: Rig, fault: Fault, rep: int = 0, forces: dict[int, float] = GRAS
         lo, hi = _first_vented(proxy.valve_state(t0_ns), fault.affected, lambda e: e)
         return (lo, hi) if hi is not None else None
 
-    if fault.bounded:
+    if fault.peer_holds and bus_mode() == "peer":
+        # no vent is due: duties still reach board-io over the peer links. Watch the serial tap (the bus
+        # truth goes through the router) for HOLD_CHECK_S: every affected valve must stay open.
+        time.sleep(HOLD_CHECK_S)
+        sv = serial_vented()
+        r.held = proxy is not None and sv is None and bool(proxy.valve_state(t0_ns))
+        r.source = "held (peer links)" if r.held else "serial"
+        if sv is not None:
+            r.vent_ms = r.serial_hi_ms = round((sv[1] - t0_ns) / 1e6, 2)
+            r.note = "vented although the peer links should have carried on"
+        elif proxy is None:
+            r.note = "no serial tap: cannot tell whether the grasp held"
+    elif fault.bounded:
         poll(lambda: truth_vented() or serial_vented(), vent_timeout_s)
         time.sleep(0.05)  # let the other channel's sample arrive too (measurement only)
         tv, sv = truth_vented(), serial_vented()
@@ -532,7 +550,7 @@ def summarize(results: list[FaultResult]) -> list[dict]:
             "worst_ms": round(max(v), 1) if v else None,
             "source": ",".join(sorted({r.source for r in rs if r.source})),
             "serial_worst_ms": max((r.serial_hi_ms for r in rs if r.serial_hi_ms is not None), default=None),
-            "vented": len(v), "restarted": sum(r.restarted for r in rs),
+            "vented": len(v), "held": sum(r.held for r in rs), "restarted": sum(r.restarted for r in rs),
             "recommandable": sum(r.recommandable for r in rs),
             "max_truth_gap_ms": round(max(r.truth_gap_ms for r in rs), 1),
             "sim_stalls": sum(r.sim_stalls for r in rs),

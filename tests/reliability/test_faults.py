@@ -34,22 +34,20 @@ def _run(rig, fault, reps=1):
 
 def _check(rig, fault, results):
     for r in results:
-        assert r.vent_ms is not None, f"{fault.name}: the valves did not vent ({r.note})"
+        if fault.peer_holds and H.bus_mode() == "peer":
+            assert r.held, f"{fault.name}: the grasp should hold over the peer links ({r.note}, vent {r.vent_ms} ms)"
+        else:
+            assert r.vent_ms is not None, f"{fault.name}: the valves did not vent ({r.note})"
         if fault.restarts:
             assert r.restarted, f"{fault.name}: the launcher did not report and restart it: {r.events}"
             assert r.alive_s is not None, f"{fault.name}: not alive again after the restart"
         else:
             assert r.alive_s is not None, f"{fault.name}: board-io did not bring the link back"
         assert r.recommandable, f"{fault.name}: the hand could not be commanded again"
+    if fault.peer_holds and H.bus_mode() == "peer":
+        return
     worst = max(r.vent_ms for r in results)
     if fault.bounded and worst > H.VENT_BOUND_MS:
-        wd = 200.0  # limits.board_watchdog_ms of deploy/hands/sim.toml (the hand file the rig uses)
-        if "board watchdog" in fault.expect and wd >= H.VENT_BOUND_MS:
-            # design gap (docs/reliability.md): the board watchdog equals the bound, so a frame in
-            # flight at the fault pushes the vent past 250 ms. The mechanism itself must hold:
-            assert worst <= wd + 10.0, f"{fault.name}: {worst:.1f} ms, beyond the board watchdog + 10 ms"
-            pytest.xfail(f"{fault.name}: {worst:.1f} ms > {H.VENT_BOUND_MS:.0f} ms: board watchdog "
-                         f"({wd:.0f} ms) equals the bound; fix proposed: board_watchdog_ms = 200")
         raise AssertionError(f"{fault.name}: vented after {worst:.1f} ms > {H.VENT_BOUND_MS:.0f} ms "
                              f"({[r.__dict__ for r in results]})")
 
@@ -70,4 +68,16 @@ def test_fault_matrix(rig_factory, name):
     rig = rig_factory()
     results = _run(rig, fault, 3)
     print(H.format_table(H.summarize(results)))
+    _check(rig, fault, results)
+
+
+@pytest.mark.timeout(60)
+def test_router_kill_in_client_mode_vents(rig_factory, monkeypatch):
+    """SOFTHAND_BUS_MODE=client: every message goes through the router, so its loss must vent (board-io's
+    stale-duty rule) within the bound; the default peer mode keeps the grasp instead (test_fault_fast)."""
+    monkeypatch.setenv("SOFTHAND_BUS_MODE", "client")
+    fault = ALL["kill9:router"]
+    rig = rig_factory()
+    results = _run(rig, fault, 1)
+    assert not results[0].held and results[0].vent_ms is not None
     _check(rig, fault, results)
