@@ -174,6 +174,26 @@ def test_approach_cap_reports_no_contact():
     assert o.mode == "force" and o.duty_pct == 80.0
 
 
+def test_approach_without_contact_vents_after_the_hold():
+    lg = logic()
+    c = Clock(lg)
+    c.step()
+    lg.command(FingerCmd("approach", target_n=2.0), c.t)
+    hold = lg.control.approach_hold_s
+    t_cap = 80.0 / lg.control.approach_rate_pct_s  # the ramp starts at 0 %
+    modes = []
+    for _ in range(int(60 * (t_cap + hold + 0.5))):
+        o = c.step(force=0.0)
+        modes.append((c.t, o.mode, o.duty_pct, o.event))
+    vent = [(t, e) for t, m, d, e in modes if m == "idle"]
+    assert vent, "never vented"
+    t_vent, ev = vent[0]
+    assert "no contact" in ev and "vented" in ev
+    assert t_cap + hold - 0.1 <= t_vent <= t_cap + hold + 0.1
+    assert o.mode == "idle" and o.duty_pct == 0.0
+    assert all(d == 80.0 for t, m, d, e in modes if t_cap + 0.05 < t < t_vent - 0.05)
+
+
 def test_force_mode_from_duty_is_bumpless_and_tracks_steps():
     lg = logic()
     plant = FingerPlant()

@@ -104,6 +104,8 @@ class ControlSection:
     approach_rate_pct_s: float = _f(20.0, 0.1, 1000.0)
     approach_start_duty_pct: float = _f(0.0, 0.0, 100.0)
     approach_max_duty_pct: float = _f(80.0, 0.0, 100.0)
+    # no contact this long after the ramp reached approach_max_duty_pct: vent (idle) and say so. 0: hold there
+    approach_hold_s: float = _f(5.0, 0.0, 3600.0)
     profiles: dict = _f({"paper": {"kp": 10.0, "ki": 1.5}})
 
 

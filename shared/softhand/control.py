@@ -177,6 +177,7 @@ class FingerLogic:
     approach_t0: float = 0.0
     approach_d0: float = 0.0
     approach_capped: bool = False
+    approach_capped_t: float = 0.0
     pi: PI = field(init=False)
     _events: list[str] = field(default_factory=list)
     counters: dict = field(default_factory=lambda: {
@@ -348,7 +349,14 @@ class FingerLogic:
                     sat = True
                     if not self.approach_capped:
                         self.approach_capped = True
-                        self._events.append(f"approach: no contact up to {duty:.1f} % (holding there)")
+                        self.approach_capped_t = now
+                        self._events.append(f"approach: no contact up to {duty:.1f} % (holding there"
+                                            + (f" for {c.approach_hold_s:g} s)" if c.approach_hold_s > 0 else ")"))
+                    elif c.approach_hold_s > 0 and now - self.approach_capped_t >= c.approach_hold_s:
+                        # nothing to grasp where the finger reached: do not hold the valve open blindly
+                        self._enter("idle", f"approach: no contact {c.approach_hold_s:g} s after reaching "
+                                            f"{duty:.1f} %: vented (control.approach_hold_s)")
+                        duty = 0.0
                 duty = max(duty, 0.0)
         else:  # force
             if state is not None:
