@@ -7,7 +7,10 @@ the payload and append `(key, bytes, recv_ns)` to a bounded deque (counting
 (streams.py) and, every tick (100 ms with a live viewer, 1 s for a file only, or
 early when `max_rows` rows are pending), turns each stream into one Arrow batch.
 A live viewer gets the batches every 100 ms; the file gets them concatenated into
-5 s chunks (fewer chunks: about 5 MB per minute at 60 Hz instead of about 55).
+60 s chunks (fewer chunks: about 4 MB per minute at 60 Hz instead of about 55 with
+100 ms chunks). Few chunks also keep memory flat: Rerun's FileSink holds one row of
+footer manifest (~1.5 kB) per chunk until the file is closed, so 5 s chunks grew the
+recorder by ~1 MB per recorded minute, 60 s chunks by < 0.1 MB (decision 0010).
 One `send_record_batch` per stream and send. Events (mode changes,
 contacts, controller events and faults, rejected commands, link changes, sim
 outcomes, services up/down) go to `rr.TextLog` entities; bad payloads become an
@@ -44,11 +47,13 @@ log = logging.getLogger("recorder")
 
 APP_ID = "softhand"
 DEFAULT_FLUSH_S = 0.1  # live viewers (--spawn, --connect) get new rows every 100 ms
-DEFAULT_FILE_FLUSH_S = 5.0  # the .rrd file gets them in bigger chunks: ~10x smaller files (decision 0005)
+# the .rrd file gets them in big chunks: ~10x smaller files than 100 ms chunks (decision 0005), and Rerun's
+# in-memory footer manifest (one row per chunk, kept until the file closes) stays small (decision 0010)
+DEFAULT_FILE_FLUSH_S = 60.0
 MAX_TICK_S = 1.0  # rows leave the Python buffers (as Arrow batches) at least this often
 POLL_S = 0.02  # the worker drains the queue this often between ticks
 DEFAULT_MAX_ROWS = 4096  # rows in the Python buffers (all streams) that force an early tick
-OUTPUT_MAX_ROWS = 32768  # rows waiting in an output that force an early send
+OUTPUT_MAX_ROWS = 65536  # rows waiting in an output that force an early send (60 Hz: ~42k rows per 60 s)
 DEFAULT_MAX_QUEUE = 200_000  # samples waiting for the worker before the callback drops
 MAX_ERROR_ENTRIES_PER_FLUSH = 50
 
@@ -487,10 +492,11 @@ class Sinks:
     """
 
     def __init__(self, args, hand_id: str, flush_s: float = DEFAULT_FLUSH_S,
-                 file_flush_s: float = DEFAULT_FILE_FLUSH_S):
+                 file_flush_s: float = DEFAULT_FILE_FLUSH_S, file_footer: bool = True):
         self.rec_id = str(uuid.uuid4())
         self.name = f"softhand {hand_id} {time.strftime('%Y-%m-%d %H:%M:%S')}"
         self.flush_s, self.file_flush_s = flush_s, file_flush_s
+        self.file_footer = file_footer  # False: no chunk manifest in memory (flat RSS), file without footer
         self.path = getattr(args, "record", None)
         self.spawn = bool(getattr(args, "spawn", False))
         self.url = getattr(args, "connect", None)
@@ -517,7 +523,8 @@ class Sinks:
             return None
         Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         self.where.append(f"file {self.path}")
-        return Output("file", self._stream([rr.FileSink(str(self.path))]), self.file_flush_s)
+        return Output("file", self._stream([rr.FileSink(str(self.path), write_footer=self.file_footer)]),
+                      self.file_flush_s)
 
     def live_output(self) -> Output | None:
         sinks = []
@@ -541,10 +548,13 @@ def main(args) -> int:
     cfg = hand_config(args)
     flush_s = float(os.environ.get("SOFTHAND_RECORDER_FLUSH_MS", DEFAULT_FLUSH_S * 1000)) / 1000.0
     file_flush_s = float(os.environ.get("SOFTHAND_RECORDER_FILE_FLUSH_MS", DEFAULT_FILE_FLUSH_S * 1000)) / 1000.0
+    # "0": no RRD footer, so Rerun keeps no per-chunk manifest in memory (for days-long recordings); the file
+    # is valid but `rerun rrd verify` needs `--check-footers false`, and `rerun rrd optimize` adds the footer
+    file_footer = os.environ.get("SOFTHAND_RECORDER_FILE_FOOTER", "1").strip().lower() not in ("0", "false", "no")
     node = Node("recorder", cfg.hand.id, args.endpoint, args.zenoh_config)
     attacher = None
     try:
-        sinks = Sinks(args, cfg.hand.id, flush_s, file_flush_s)
+        sinks = Sinks(args, cfg.hand.id, flush_s, file_flush_s, file_footer)
         f = sinks.file_output()
         recorder = Recorder(node, [f] if f else [], tick_s=sinks.tick_s()).start()
         if sinks.live:
@@ -560,7 +570,7 @@ def main(args) -> int:
             attacher = threading.Thread(target=attach, name="recorder-live", daemon=True)
             attacher.start()
         node.info.update({"sinks": "; ".join(sinks.where), "flush_ms": int(recorder.flush_s * 1000),
-                          "file_flush_ms": int(file_flush_s * 1000)})
+                          "file_flush_ms": int(file_flush_s * 1000), "file_footer": file_footer})
         node.state = "running"
         log.info("recording softhand/%s/** to %s", cfg.hand.id,
                  ", ".join(sinks.where) or "a live viewer (connecting)")

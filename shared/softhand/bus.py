@@ -27,9 +27,9 @@ log = logging.getLogger("softhand")
 ZENOH_DIR = DEPLOY_DIR / "zenoh"
 _FALLBACK = {
     "client": '{mode:"client", connect:{endpoints:[]}, scouting:{multicast:{enabled:false}, gossip:{enabled:false}},'
-    ' transport:{link:{tx:{lease:1000, keep_alive:4}}}}',
+    ' transport:{link:{tx:{lease:1000, keep_alive:4, queue:{size:{real_time:16}}}}}}',
     "router": '{mode:"router", listen:{endpoints:[]}, scouting:{multicast:{enabled:false}, gossip:{enabled:false}},'
-    ' transport:{link:{tx:{lease:1000, keep_alive:4}}}}',
+    ' transport:{link:{tx:{lease:1000, keep_alive:4, queue:{size:{real_time:16}}}}}}',
 }
 
 
