@@ -146,8 +146,10 @@ def cmd_fuzz(args) -> int:
 # ------------------------------------------------------------------ soak
 
 
-def run_soak(rig: H.Rig, seconds: float, period_s: float = 3.0, rss_every_s: float = 5.0, say=print) -> dict:
-    """Force targets cycling every period_s; RSS of every service every rss_every_s; sequence gaps."""
+def run_soak(rig: H.Rig, seconds: float, period_s: float = 3.0, rss_every_s: float = 5.0, say=print,
+             stop=None) -> dict:
+    """Force targets cycling every period_s; RSS of every service every rss_every_s; sequence gaps.
+    `stop` (an Event): set it to end the soak early; the figures so far are returned."""
     obs, stack = rig.obs, rig.stack
     H.establish_grasp(obs)
     targets = [2.0, 1.0, 1.5, 2.5]
@@ -163,7 +165,7 @@ def run_soak(rig: H.Rig, seconds: float, period_s: float = 3.0, rss_every_s: flo
     max_duty = 0.0
     while True:
         now = time.monotonic()
-        if now - t_start >= seconds:
+        if now - t_start >= seconds or (stop is not None and stop.is_set()):
             break
         if now >= next_target:
             f3 = targets[k % len(targets)]
@@ -221,11 +223,15 @@ def verify_rrd(path: Path) -> tuple[bool, str]:
 def cmd_soak(args) -> int:
     wd = H.tmpdir("softhand-soak-")
     rrd = wd / "soak.rrd"
+    from softhand.bus import StopFlag
+
+    stop = StopFlag()  # Ctrl-C / SIGTERM: end the soak early, stop the stack, still report and verify
     rig = _rig(wd, "stack.log", record=str(rrd), proxy=False, truth_hz=100.0)
     try:
-        res = run_soak(rig, args.minutes * 60.0, say=lambda s: print(s, flush=True))
+        res = run_soak(rig, args.minutes * 60.0, say=lambda s: print(s, flush=True), stop=stop.event)
     finally:
         rig.close()
+    res["stopped_early"] = stop.event.is_set()
     ok, text = verify_rrd(rrd)
     res["rrd"] = str(rrd)
     res["rrd_bytes"] = rrd.stat().st_size if rrd.exists() else 0

@@ -90,14 +90,17 @@ class Rig:
         self.obs = Observer(self.session, hand_id)
 
     def close(self) -> None:
+        # the services first (they vent and exit whatever happens to this process's sessions next)
         try:
-            self.obs.close()
-            self.session.close()
-        finally:
             if self._own_stack:
                 self.stack.stop()
-            if self.proxy is not None:
-                self.proxy.close()
+        finally:
+            try:
+                if self.proxy is not None:
+                    self.proxy.close()
+            finally:
+                self.obs.close()
+                self.session.close()
 
 
 class Observer:
