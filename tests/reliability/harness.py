@@ -141,11 +141,17 @@ class Observer:
         self._scene_id = 100
 
     # ------------------------------------------------------------ callbacks
-    def _on_truth(self, sample):
+    def _decode(self, cls, sample):
+        """The message, or None (counted in decode_errors) for a payload the contract rejects."""
         try:
-            m = SimTruth.decode(sample.payload.to_bytes())
+            return cls.decode(sample.payload.to_bytes())
         except ContractError:
             self.decode_errors += 1
+            return None
+
+    def _on_truth(self, sample):
+        m = self._decode(SimTruth, sample)
+        if m is None:
             return
         with self.lock:
             self.truth.append((time.monotonic(), m))
@@ -154,10 +160,8 @@ class Observer:
                     self.max_truth_duty[j] = m.duty_pct[j]
 
     def _on_state(self, sample):
-        try:
-            m = FingerState.decode(sample.payload.to_bytes())
-        except ContractError:
-            self.decode_errors += 1  # garbage injected by a flood test lands here too
+        m = self._decode(FingerState, sample)  # garbage injected by a flood test lands here too
+        if m is None:
             return
         i = m.finger
         now = time.monotonic()
@@ -174,10 +178,8 @@ class Observer:
             self.state_times[i].append(now)
 
     def _on_duty(self, sample):
-        try:
-            m = FingerDuty.decode(sample.payload.to_bytes())
-        except ContractError:
-            self.decode_errors += 1
+        m = self._decode(FingerDuty, sample)
+        if m is None:
             return
         i = m.finger
         with self.lock:
@@ -190,28 +192,22 @@ class Observer:
                     self._last_duty_seq[i] = m.seq
 
     def _on_control(self, sample):
-        try:
-            m = FingerControl.decode(sample.payload.to_bytes())
-        except ContractError:
-            self.decode_errors += 1
+        m = self._decode(FingerControl, sample)
+        if m is None:
             return
         with self.lock:
             self.control[m.finger].append((time.monotonic(), m))
 
     def _on_status(self, sample):
-        try:
-            m = ServiceStatus.decode(sample.payload.to_bytes())
-        except ContractError:
-            self.decode_errors += 1
+        m = self._decode(ServiceStatus, sample)
+        if m is None:
             return
         with self.lock:
             self.status[m.service] = m
 
     def _on_board_status(self, sample):
-        try:
-            m = BoardStatus.decode(sample.payload.to_bytes())
-        except ContractError:
-            self.decode_errors += 1
+        m = self._decode(BoardStatus, sample)
+        if m is None:
             return
         with self.lock:
             self.board_status = m

@@ -171,18 +171,30 @@ LANE_B_OVERRIDES = {"step-response": {"parallel_profiles": True}}
 LANE_B_GRACE_S = 60.0  # after Ctrl-C: lane B vents and writes its partial results within this
 
 
-def _lane_child(base: dict, root: str, plan: list, label: str, log_path: str, result_path: str) -> None:
-    """Entry of the second lane's process (multiprocessing spawn): its own simulated hand, its own log."""
+def _lane_child(base: dict, root: str, plan: list, label: str, log_path: str, result_path: str,
+                parent_pid: int) -> None:
+    """Entry of the second lane's process (multiprocessing spawn): its own simulated hand, its own log.
 
+    Its own process group: a terminal's Ctrl-C reaches only the parent, which forwards exactly one
+    SIGINT (a second one could cut this lane's venting and partial-results writing short). If the
+    parent dies without forwarding (SIGKILL), Linux sends the SIGINT (PR_SET_PDEATHSIG)."""
+    os.setpgrp()
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGINT))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: Ctrl-C is still forwarded by a living parent
+    if os.getppid() != parent_pid:  # the parent died before the prctl took effect
+        return
     fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
     os.dup2(fd, 1)
     os.dup2(fd, 2)
+    os.close(fd)
     sys.stdout = open(1, "w", buffering=1, closefd=False)
     sys.stderr = open(2, "w", buffering=1, closefd=False)
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    args = argparse.Namespace(**base)
-    done = run_plan(args, Path(root), plan, label, result_path=Path(result_path))
-    _write_done(Path(result_path), done)
+    run_plan(argparse.Namespace(**base), Path(root), plan, label, result_path=Path(result_path))
 
 
 def _write_done(path: Path, done: dict) -> None:
@@ -194,7 +206,7 @@ def _write_done(path: Path, done: dict) -> None:
 def run_lanes(args, root: Path, plan, label: str = "all") -> dict[str, dict]:
     """Calibration first, then two simulated hands side by side: this process runs lane A, a spawned
     process lane B (LANE_B) on a second private hand with the same calibration. Wall time is the longer
-    lane, not the sum. Ctrl-C reaches both (one process group): each vents its hand and writes partials."""
+    lane, not the sum. Ctrl-C here is forwarded to lane B once: each vents its hand and writes partials."""
     import multiprocessing as mp
 
     from ..framework import say
@@ -210,6 +222,14 @@ def run_lanes(args, root: Path, plan, label: str = "all") -> dict[str, dict]:
     result_b = root / ".lane-b.json"
     log_b = root / "lane-b.log"
     child = None
+    interrupted = False
+
+    def interrupt_lane_b() -> None:
+        nonlocal interrupted
+        if child is not None and child.is_alive() and not interrupted:
+            os.kill(child.pid, signal.SIGINT)
+        interrupted = True
+
     try:
         with private_hand(args, root, label) as extra:
             done["_stack"] = {"wall_s": round(time.monotonic() - t0, 1)}
@@ -219,23 +239,21 @@ def run_lanes(args, root: Path, plan, label: str = "all") -> dict[str, dict]:
                 base["sim"] = True
                 ctx = mp.get_context("spawn")
                 child = ctx.Process(target=_lane_child, name="softhand-lane-b",
-                                    args=(base, str(root), lane_b, "lane-b", str(log_b), str(result_b)))
+                                    args=(base, str(root), lane_b, "lane-b", str(log_b), str(result_b), os.getpid()))
                 child.start()
                 say(f"[{label}] lane B ({', '.join(n for n, _ in lane_b)}) runs on a second simulated hand; "
                     f"its log: {log_b}")
             done.update(run_plan(args, root, lane_a, label, extra=extra, t0=t0, keep=done))
     except KeyboardInterrupt:
         say(f"[{label}] interrupted")
-        done["_interrupted"] = {"wall_s": 0.0}
-        if child is not None and child.is_alive():
-            os.kill(child.pid, signal.SIGINT)
+        interrupt_lane_b()
     finally:
         if child is not None:
-            if any((r or {}).get("rc") == 130 for r in done.values() if isinstance(r, dict)) and child.is_alive():
-                os.kill(child.pid, signal.SIGINT)  # interrupted here (maybe not from a terminal): lane B too
+            if any(r.get("rc") == 130 for r in done.values()):  # an experiment here took the Ctrl-C
+                interrupt_lane_b()
             if child.is_alive():
                 say(f"[{label}] waiting for lane B ({log_b}) ...")
-            child.join(LANE_B_GRACE_S if done.get("_interrupted") else None)
+            child.join(LANE_B_GRACE_S if interrupted else None)
             if child.is_alive():
                 child.terminate()
                 child.join(10)

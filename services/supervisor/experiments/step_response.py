@@ -161,17 +161,14 @@ def with_retries(fn, prog, label: str, retries: list):
                 raise
 
 
-def wait_returned(sup: Supervisor, finger, timeout_s: float = 3.0) -> None:
-    fingers = [finger] if isinstance(finger, int) else list(finger)
+def wait_returned(sup: Supervisor, *fingers: int, timeout_s: float = 3.0) -> None:
     sup.wait_for(lambda: all(sup.state(i).bend_deg < 2.0 and (sup.pressure_kpa(i) or 0.0) < 3.0 for i in fingers),
                  timeout_s)
 
 
-def hold_pressure(sup: Supervisor, finger, kpa: float, timeout_s: float = 4.0):
-    """Duty mode, closed loop on the chamber pressure until it holds `kpa`; returns the duty.
-
-    `finger` may be a list: every finger is brought to `kpa` at once and a {finger: duty} dict returned."""
-    fingers = [finger] if isinstance(finger, int) else list(finger)
+def hold_pressure(sup: Supervisor, fingers: list[int], kpa: float, timeout_s: float = 4.0) -> dict[int, float]:
+    """Duty mode, closed loop on the chamber pressure of every finger at once until each holds `kpa`;
+    returns {finger: duty}."""
     max_duty = sup.cfg.limits.max_duty_pct
     duty = {i: 0.0 for i in fingers}
     reached = {i: False for i in fingers}
@@ -202,7 +199,7 @@ def hold_pressure(sup: Supervisor, finger, kpa: float, timeout_s: float = 4.0):
         if now - t0 > timeout_s:
             break
         sup.sleep(0.02)
-    return duty[finger] if isinstance(finger, int) else duty
+    return duty
 
 
 def one_repetition_many(sup: Supervisor, assign: dict[int, str], hold_s: float, distance_mm, rep: int) -> dict:
@@ -211,7 +208,7 @@ def one_repetition_many(sup: Supervisor, assign: dict[int, str], hold_s: float, 
     its own profile. Returns {finger: repetition result}."""
     fingers = sorted(assign)
     sup.vent_all()
-    wait_returned(sup, fingers)
+    wait_returned(sup, *fingers)
     who = ", ".join(str(i) for i in fingers)
     sup.place("spray-can", distance_mm=distance_mm, trial_seed=sup.seed(),
               text=f"Place a solid object (spray can) against finger(s) {who}")
@@ -279,23 +276,25 @@ def run(sup: Supervisor, results, args) -> None:
     hold_s = sup.scaled(HOLD_S, MIN_HOLD_S)
     distance = CAN_DISTANCE_MM
     profiles = profiles_to_run(sup, args)
-    parallel = bool(getattr(args, "parallel_profiles", False))
-    rounds = finger_plan(finger, profiles, parallel)
+    rounds = finger_plan(finger, profiles, bool(getattr(args, "parallel_profiles", False)))
     m = results.metrics
     m.update({"finger": finger, "reps": reps, "hold_s": hold_s, "steps_n": list(STEPS_N),
               "pressure_kpa": PRESSURE_KPA, "settling_band": SETTLING_BAND, "object": "spray-can",
-              "distance_mm": distance, "profiles_run": profiles, "parallel_profiles": parallel and len(rounds) == 1
-              and len(profiles) > 1, "profile_fingers": {p: f for rd in rounds for f, p in rd.items()}})
+              "distance_mm": distance, "profiles_run": profiles,
+              "parallel_profiles": any(len(rd) > 1 for rd in rounds),
+              "profile_fingers": {p: f for rd in rounds for f, p in rd.items()}})
     m["calibration"] = ensure_calibrated(sup, results, sorted({f for rd in rounds for f in rd}))
     prog = Progress(reps * len(profiles), "step-response", stop=sup.stop)
     m["profiles"] = {}
     by_prof: dict[str, list] = {p: [] for p in profiles}
-    retries: dict[str, list] = {p: [] for p in profiles}
+    retries: dict[str, list] = {}  # per profile: the retries of its round (shared by the profiles of a round)
     for rd in rounds:
         label = " + ".join(f"{p} (finger {f})" for f, p in rd.items()) if len(rd) > 1 else next(iter(rd.values()))
+        round_retries: list = []
+        retries.update({p: round_retries for p in rd.values()})
         for r in range(reps):
             got = with_retries(lambda: one_repetition_many(sup, rd, hold_s, distance, r + 1), prog,
-                               f"{label} rep {r + 1}", retries[next(iter(rd.values()))])
+                               f"{label} rep {r + 1}", round_retries)
             for f, prof in rd.items():
                 rr = got[f]
                 by_prof[prof].append(rr)
@@ -303,9 +302,6 @@ def run(sup: Supervisor, results, args) -> None:
                 prog.step(f"{prof} rep {r + 1} (finger {f}): 3 N settles in {_fmt(s1.get('settling_time_s'), 's')}, "
                           f"RMS {_fmt(s1.get('rms_error_n'), 'N')}; 2 N settles in "
                           f"{_fmt(rr['segments'][1].get('settling_time_s'), 's')}")
-    if len(rounds) == 1 and len(profiles) > 1:  # one retry list per round: share it
-        for p in profiles[1:]:
-            retries[p] = retries[profiles[0]]
     for prof in profiles:
         kp, ki = sup.gains(prof)
         reps_out = by_prof[prof]
