@@ -80,10 +80,12 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
         c0 = bc.cpu_snapshot(pids)
         t0 = time.monotonic()
         end = t0 + seconds + 0.5
+        profilers = start_profilers(pids, profile, rate, seconds - 1.0) if profile else []
         while time.monotonic() < end:
             time.sleep(min(5.0, max(0.0, end - time.monotonic())))
             load.append(bc.loadavg()[0])
         c1 = bc.cpu_snapshot(pids)
+        prof = finish_profilers(profilers) if profile else None
         wall = time.monotonic() - t0
         rss = {n: round(bc.proc_rss_mb(p), 1) for n, p in pids.items() if _alive(p)}
         s.close()
@@ -94,6 +96,67 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
     res = analyse(log_base, t_begin_ns + int(warmup_s * 1e9), frames, rate)
     res.update(rate_hz=rate, cpu_pct=cpu, rss_mb=rss, loadavg_during=load, zenoh_config=zenoh_config or "default",
                wall_s=round(wall, 1))
+    if prof is not None:
+        res["profile"] = prof
+    return res
+
+
+PROFILED = ("board-io", "force-estimator", "finger-controller-1", "sim-board", "router")
+
+
+def start_profilers(pids: dict[str, int], out: Path, rate: int, seconds: float) -> list:
+    """py-spy (every thread, native frames, collapsed stacks) and `perf stat` (CPU time, context
+    switches, migrations) on each hot-path process, for `seconds` of the measuring window."""
+    import shutil
+    import subprocess
+
+    out.mkdir(parents=True, exist_ok=True)
+    spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    procs = []
+    d = str(max(1, int(seconds)))
+    for name in PROFILED:
+        pid = pids.get(name)
+        if pid is None:
+            continue
+        raw = out / f"{name}-{rate}hz.txt"
+        cmd = [spy, "record", "--pid", str(pid), "--duration", d, "--rate", "250", "--format", "raw", "--native",
+               "--threads", "--nonblocking", "--output", str(raw)]
+        procs.append((name, "py-spy", raw, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                                            text=True)))
+        st = out / f"{name}-{rate}hz.perf"
+        cmd = ["perf", "stat", "-x", ",", "-e", "task-clock,context-switches,cpu-migrations", "-p", str(pid),
+               "-o", str(st), "--", "sleep", d]
+        procs.append((name, "perf", st, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)))
+    return procs
+
+
+def finish_profilers(procs: list) -> dict:
+    """Per process: perf's counters and where py-spy's collapsed stacks are."""
+    out: dict[str, dict] = {}
+    for name, kind, path, p in procs:
+        try:
+            _, err = p.communicate(timeout=60)
+        except Exception:
+            p.kill()
+            err = "timeout"
+        o = out.setdefault(name, {})
+        if kind == "perf":
+            o["perf"] = read_perf_stat(path)
+        else:
+            o["py_spy"] = str(path) if path.exists() else "failed: " + str(err or "")[-300:]
+    return out
+
+
+def read_perf_stat(path: Path) -> dict:
+    """`perf stat -x ,` output -> {event: value}."""
+    res = {}
+    try:
+        for line in path.read_text().splitlines():
+            parts = line.split(",")
+            if len(parts) > 2 and parts[0].replace(".", "", 1).isdigit():
+                res[parts[2]] = float(parts[0])
+    except OSError:
+        pass
     return res
 
 
@@ -301,7 +364,15 @@ def main() -> int:
     ap.add_argument("--security", default="on",
                     help="on (mTLS + access control, the default bus), off (--insecure plain TCP), or on,off: "
                          "both, alternating --repeat times per rate in this one run, with their ratio")
-    ap.add_argument("--repeat", type=int, default=1, help="with --security on,off: alternations per rate")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="with --security on,off or --variants: alternations per rate")
+    ap.add_argument("--variants", default=None,
+                    help="settings compared side by side in this one run, alternating --repeat times per rate: "
+                         "'NAME:ENV=V ENV2=V2;NAME2:...' (e.g. 'base:;fifo:SOFTHAND_RT_PRIORITY=10;"
+                         "client:SOFTHAND_BUS_MODE=client'), each with the in-process baseline's ratio")
+    ap.add_argument("--profile", default=None, metavar="DIR",
+                    help="py-spy (collapsed stacks, native frames) and perf stat of each service during the "
+                         "window, into DIR (tools/profile_summary.py DIR prints where the time goes)")
     ap.add_argument("--router-kill-test", action="store_true",
                     help="peer mode: kill and restart the router (and a controller) mid-run; count duties")
     a = ap.parse_args()
@@ -318,14 +389,19 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="softhand-lat-") as td:
         tmp = Path(td)
         sec = [x.strip() for x in a.security.split(",")]
+        variants = parse_variants(a.variants) if a.variants else None
         for rate in [int(x) for x in a.rates.split(",")]:
+            if variants and not a.no_bus:
+                res["runs"].append(compare_variants(rate, a, tmp, variants))
+                continue
             if len(sec) > 1 and not a.no_bus:
                 res["runs"].append(security_compare(rate, a, tmp, sec))
                 continue
             r = {"rate_hz": rate}
             if not a.no_bus:
                 with security_mode(sec[0]):
-                    r = run_stack(rate, a.frames, a.warmup_s, a.zenoh_config, tmp, a.mode)
+                    r = run_stack(rate, a.frames, a.warmup_s, a.zenoh_config, tmp, a.mode,
+                                  profile=Path(a.profile) if a.profile else None)
                 r["security"] = sec[0]
                 r.pop("_e2e_us", None)
             r["baseline_plain"] = baseline(rate, min(a.frames, 10000), serialise=False)
@@ -396,6 +472,114 @@ def security_compare(rate: int, a, tmp: Path, modes: list[str]) -> dict:
     if "ratio_on_off" in out:
         rows.append({"what": "on / off", "n": "", **out["ratio_on_off"]})
     print(bc.table(rows, [("what", "bus"), ("n", "n"), ("p50_us", "p50 µs"), ("p90_us", "p90 µs"), ("p99_us", "p99 µs")]))
+    return out
+
+
+def parse_variants(text: str) -> list[tuple[str, dict[str, str]]]:
+    """'base:;fifo:SOFTHAND_RT_PRIORITY=10 SOFTHAND_CPUS=1' -> [(name, env), ...]."""
+    out = []
+    for part in text.split(";"):
+        if not part.strip():
+            continue
+        name, _, envs = part.partition(":")
+        env = {}
+        for kv in envs.split():
+            k, sep, v = kv.partition("=")
+            if not sep:
+                raise SystemExit(f"--variants: {kv!r} in {name!r} is not ENV=VALUE")
+            env[k] = v
+        out.append((name.strip(), env))
+    if len({n for n, _ in out}) != len(out):
+        raise SystemExit("--variants: names must differ")
+    return out
+
+
+class env_set:
+    """Set environment variables for one variant (this process, so the stack's children, too)."""
+
+    def __init__(self, env: dict[str, str]):
+        self.env = env
+
+    def __enter__(self):
+        self.old = {k: os.environ.get(k) for k in self.env}
+        os.environ.update(self.env)
+
+    def __exit__(self, *exc):
+        for k, v in self.old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) -> dict:
+    """The same chain under each variant's environment, alternating (A, B, C, A, B, C, ...), pooled per variant,
+    beside the in-process baseline of the same run."""
+    import numpy as np
+
+    pooled: dict[str, list] = {n: [] for n, _ in variants}
+    acc = {n: {"frames": 0, "answered": 0, "unanswered": 0, "later_than_period": 0, "cpu": [], "load": [],
+               "stages": []} for n, _ in variants}
+    runs = []
+    for rep in range(a.repeat):
+        for name, env in variants:
+            d = tmp / f"{name}{rep}"
+            d.mkdir()
+            with env_set(env):
+                r = run_stack(rate, a.frames, a.warmup_s, a.zenoh_config, d, a.mode)
+            x = acc[name]
+            pooled[name] += r.pop("_e2e_us", [])
+            for k in ("frames", "answered", "unanswered", "later_than_period"):
+                x[k] += r[k]
+            x["cpu"].append(r["cpu_pct"])
+            x["load"] += r.get("loadavg_during", [])
+            x["stages"].append(r["stages"])
+            runs.append({"variant": name, "rep": rep, "e2e": r["e2e"], "stages": r["stages"], "cpu_pct": r["cpu_pct"],
+                         "loadavg_during": r.get("loadavg_during"), "unanswered": r["unanswered"],
+                         "later_than_period": r["later_than_period"]})
+            print(f"  {rate} Hz {name} rep {rep}: p50 {r['e2e'].get('p50_us')} µs, p99 {r['e2e'].get('p99_us')} µs, "
+                  f"late {r['later_than_period']}, unanswered {r['unanswered']}, CPU {r['cpu_pct']}, "
+                  f"load {r.get('loadavg_during')}", flush=True)
+    base_plain = baseline(rate, min(a.frames, 10000), serialise=False)
+    base_mp = baseline(rate, min(a.frames, 10000), serialise=True)
+    out = {"rate_hz": rate, "variants": dict(variants), "runs": runs, "baseline_plain": base_plain,
+           "baseline_msgpack": base_mp, "loadavg_end": bc.loadavg(), "pooled": {}}
+    rows = []
+    for name, _ in variants:
+        v = np.asarray(pooled[name], float)
+        x = acc[name]
+        cpu = {}
+        for c in x["cpu"]:
+            for k, val in c.items():
+                cpu.setdefault(k, []).append(val)
+        cpu_avg = {k: round(sum(vs) / len(vs), 2) for k, vs in cpu.items()}
+        hand = round(sum(val for k, val in cpu_avg.items() if k != "sim-board"), 2)  # router included
+        stage_p50 = {k: round(float(np.median([s[k].get("p50_us", np.nan) for s in x["stages"]])), 1)
+                     for k, _ in STAGES}
+        pv = {"n": int(v.size)}
+        if v.size:
+            pv.update({f"p{q}_us": round(float(np.percentile(v, q)), 1) for q in (50, 90, 99, 99.9)})
+            pv["max_us"] = round(float(v.max()), 1)
+        pv.update(frames=x["frames"], unanswered=x["unanswered"], later_than_period=x["later_than_period"],
+                  late_pct=round(100.0 * x["later_than_period"] / max(1, x["frames"] * len(FINGERS)), 3),
+                  cpu_pct=cpu_avg, cpu_hand_services_pct=hand, cpu_sim_board_pct=cpu_avg.get("sim-board"),
+                  stage_p50_us=stage_p50, loadavg=[min(x["load"], default=0), max(x["load"], default=0)])
+        if v.size:
+            pv["ratio_p50_vs_plain"] = round(pv["p50_us"] / base_plain["p50_us"], 2)
+            pv["ratio_p50_vs_msgpack"] = round(pv["p50_us"] / base_mp["p50_us"], 2)
+        out["pooled"][name] = pv
+        rows.append({"what": name, **pv, "load": f"{pv['loadavg'][0]:g}-{pv['loadavg'][1]:g}"})
+    print(f"\n## {rate} Hz, variants side by side (pooled over {a.repeat} alternations)")
+    rows.append({"what": "in-process baseline", **base_plain})
+    rows.append({"what": "in-process + msgpack", **base_mp})
+    print(bc.table(rows, [("what", "variant"), ("n", "n"), ("p50_us", "p50 µs"), ("p90_us", "p90 µs"),
+                          ("p99_us", "p99 µs"), ("p99.9_us", "p99.9 µs"), ("late_pct", "late %"),
+                          ("unanswered", "unanswered"), ("ratio_p50_vs_plain", "p50 / plain"),
+                          ("cpu_hand_services_pct", "CPU hand %"), ("cpu_sim_board_pct", "CPU sim %"),
+                          ("load", "load avg")]))
+    print("\nstage p50 (µs, median over repetitions):")
+    print(bc.table([{"what": n, **out["pooled"][n]["stage_p50_us"]} for n, _ in variants],
+                   [("what", "variant")] + [(k, k) for k, _ in STAGES]))
     return out
 
 

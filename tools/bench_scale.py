@@ -120,11 +120,15 @@ def run(n_hands: int, rate: int, seconds: float, warmup_s: float, zenoh_config: 
         by_kind.setdefault(kind, []).append(v)
     total_cpu = sum(cpu.values())
     fingers = 3 * n_hands
+    sim_cpu = sum(by_kind.get("sim-board", []))
     res = {
         "hands": n_hands, "routers": n_hands if router_per_hand else 1, "processes": len(pids), "rate_hz": rate, "seconds": round(wall, 1),
         "startup_s": round(startup_s, 1),
         "cpu_total_pct": round(total_cpu, 1), "cpu_per_finger_pct": round(total_cpu / fingers, 2),
         "cpu_by_kind_avg_pct": {k: round(sum(v) / len(v), 2) for k, v in by_kind.items()},
+        # one hand's services (board-io, estimator, 3 controllers, its router), sim-board apart
+        "cpu_hand_services_pct": round((total_cpu - sim_cpu) / n_hands, 2),
+        "cpu_sim_board_pct": round(sim_cpu / n_hands, 2),
         "rss_total_mb": round(sum(rss.values()), 1), "rss_per_process_avg_mb": round(sum(rss.values()) / len(rss), 1),
         "pss_total_mb": round(sum(x for x in pss.values() if x), 1),
         "rss_by_kind_mb": {k: round(sum(rss[p] for p in rss if p.split("/", 1)[-1].startswith(k)) /
@@ -157,26 +161,56 @@ def main() -> int:
                     help="one router per hand, own port (the default: what `softhand up` does for each hand)")
     ap.add_argument("--shared-router", dest="router_per_hand", action="store_false",
                     help="every hand on one router (in peer mode gossip then links every peer of every hand)")
+    ap.add_argument("--cpu-rates", default=None, metavar="HZ,HZ",
+                    help="first, one hand at each of these rates (e.g. 60,250,1000): CPU per hand by rate")
+    ap.add_argument("--until-miss", action="store_true",
+                    help="stop the --hands series at the first N with a deadline miss, late or unanswered frame")
     ap.add_argument("--label", default="run")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
-    res = {**bc.header(), "label": a.label, "runs": []}
+    res = {**bc.header(), "label": a.label, "runs": [], "cpu_by_rate": []}
     with tempfile.TemporaryDirectory(prefix="softhand-scale-") as td:
-        for n in [int(x) for x in a.hands.split(",")]:
+        for hz in [int(x) for x in a.cpu_rates.split(",")] if a.cpu_rates else []:
+            d = Path(td) / f"rate{hz}"
+            d.mkdir()
+            r = run(1, hz, a.seconds, a.warmup_s, a.zenoh_config, d, a.router_per_hand)
+            res["cpu_by_rate"].append(r)
+            print(f"1 hand at {hz} Hz: services {r['cpu_hand_services_pct']}% of one core, sim-board "
+                  f"{r['cpu_sim_board_pct']}%, by kind {r['cpu_by_kind_avg_pct']}, late {r['e2e_later_than_period']}"
+                  f"/{r['frames'] * 3}, ctl misses {r['ctl_deadline_misses']}, load {r['loadavg_during']}", flush=True)
+        if res["cpu_by_rate"]:
+            print()
+            print(bc.table(res["cpu_by_rate"], [
+                ("rate_hz", "Hz"), ("cpu_hand_services_pct", "hand services CPU % (sim-board apart)"),
+                ("cpu_sim_board_pct", "sim-board CPU %"), ("latency_p50_us_worst", "p50 µs"),
+                ("latency_p99_us_worst", "p99 µs"), ("e2e_later_than_period", "frames > 1 period"),
+                ("unanswered", "unanswered"), ("ctl_deadline_misses", "ctl misses"), ("loadavg_end", "load avg")]))
+        carried, failed = 0, False
+        for n in [int(x) for x in a.hands.split(",")] if a.hands else []:
             r = run(n, a.rate, a.seconds, a.warmup_s, a.zenoh_config, Path(td), a.router_per_hand)
+            r["no_miss"] = not (r["ctl_deadline_misses"] or r["e2e_later_than_period"] or r["unanswered"])
+            failed = failed or not r["no_miss"]
+            if not failed:  # the largest N below the first that missed
+                carried = n
             res["runs"].append(r)
             print(f"{n} hands: {r['processes']} procs, CPU {r['cpu_total_pct']}% ({r['cpu_per_finger_pct']}%/finger), "
                   f"RSS {r['rss_total_mb']} MB (PSS {r['pss_total_mb']}), p50 worst {r['latency_p50_us_worst']} us, "
                   f"p99 worst {r['latency_p99_us_worst']} us, late {r['e2e_later_than_period']}/{r['frames'] * 3}, "
                   f"unanswered {r['unanswered']}, ctl misses {r['ctl_deadline_misses']}, load {r['loadavg_end']}",
                   flush=True)
+            if a.until_miss and not r["no_miss"]:
+                break
+    res["hands_carried_no_miss"] = carried
     cols = [("hands", "hands"), ("processes", "procs"), ("cpu_total_pct", "CPU total %"),
             ("cpu_per_finger_pct", "CPU/finger %"), ("rss_total_mb", "RSS MB"), ("pss_total_mb", "PSS MB"),
             ("latency_p50_us_worst", "p50 µs (worst hand)"), ("latency_p99_us_worst", "p99 µs (worst hand)"),
             ("e2e_later_than_period", "frames > 1 period"), ("unanswered", "unanswered"),
             ("ctl_deadline_misses", "ctl misses"), ("sim_stalls", "sim stalls")]
-    print()
-    print(bc.table(res["runs"], cols))
+    if res["runs"]:
+        print()
+        print(bc.table(res["runs"], cols + [("no_miss", "no miss"), ("loadavg_end", "load avg")]))
+        print(f"\nhands carried at {a.rate} Hz with no deadline miss, late or unanswered frame: {carried} "
+              f"(of {', '.join(str(r['hands']) for r in res['runs'])} tried)")
     path = a.json or bc.RESULTS / f"scale-{a.label}.json"
     bc.write_json(path, res)
     print(f"\nwrote {path}")

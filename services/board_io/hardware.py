@@ -222,9 +222,27 @@ class BoardHardware:
                 return False
             frame = p.encode_frame(p.Duty(duty_wire), self._next_seq())
             try:
-                ser.write(frame)
+                _write_now(ser, frame)
             except LINK_ERRORS as e:  # includes SerialTimeoutException
                 self.write_error = str(e) or type(e).__name__
                 return False
             self.frames_written += 1
             return True
+
+
+def _write_now(ser, data: bytes) -> None:
+    """One os.write on a POSIX port (pyserial opens it non-blocking); pyserial's write, with its
+    write timeout, only for what a full buffer did not take, and for URL handlers.
+
+    pyserial's own write follows every os.write with a select for writability and builds a
+    Timeout: two more system calls per 12-byte DUTY frame on the hot path."""
+    fd = getattr(ser, "fd", None)
+    if isinstance(fd, int):
+        try:
+            n = os.write(fd, data)
+        except BlockingIOError:
+            n = 0
+        if n == len(data):
+            return
+        data = data[n:]
+    ser.write(data)

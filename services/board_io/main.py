@@ -24,6 +24,7 @@ import threading
 import time
 
 from softhand import protocol as p
+from softhand import realtime
 from softhand.bus import LatencyLog, Node
 from softhand.contract import FINGERS, BoardStatus, FingerCmd, FingerDuty, SensorFrame
 from softhand.sensors import pressure_adc_to_kpa
@@ -92,6 +93,7 @@ class BoardIo:
         self._last_periodic = 0.0
         self._last_change_key = None
         self._rate_mark = (time.monotonic(), 0)
+        self.gc_watch: realtime.GcWatch | None = None
 
         self.sub_duty = self.node.subscribe(TOPICS.finger_duty, self._on_duty)  # every finger
         self.sub_cmds = [self.node.subscribe(TOPICS.finger_cmd, lambda m, i=i: self._on_cmd(i, m), finger=i)
@@ -347,6 +349,8 @@ class BoardIo:
         info.update(port=self.port, link=self.link, last_error=self.last_error, board_kind=self.hw.info.board_kind,
                     firmware=self.hw.info.firmware,
                     sensor_hz_measured=round((self.sensor_frames - n0) / max(1e-6, now - t0), 1))
+        if self.gc_watch is not None:
+            info.update(self.gc_watch.info())
         for name, st in (("lat_sensor_to_write", self.lat_sensor), ("lat_pub_to_write", self.lat_pub)):
             for k, v in st.percentiles().items():
                 info[f"{name}_{k}"] = v
@@ -357,6 +361,7 @@ class BoardIo:
         log.info("board-io for hand %s on %s (sensor %d Hz, stale %g ms, keep-alive %g ms)", self.cfg.hand.id,
                  self.port, self.cfg.rates.sensor_hz, self.cfg.limits.duty_stale_ms, self.cfg.serial.keepalive_ms)
         self.io_thread.start()
+        self.gc_watch = realtime.after_startup(self.cfg.realtime)
         try:
             while not self.stop:
                 if not self.io_thread.is_alive():
@@ -406,5 +411,7 @@ def main(args) -> int:
     from softhand.cli import hand_config
 
     cfg = hand_config(args)
+    rt = realtime.apply_scheduling(cfg.realtime)  # before the session: Zenoh's threads inherit it
     svc = BoardIo(cfg, args.endpoint, getattr(args, "port", None), getattr(args, "zenoh_config", None))
+    svc.node.info.update(rt)
     return svc.run()

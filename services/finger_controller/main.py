@@ -2,8 +2,8 @@
 
 State-driven by default: every new finger/<N>/state is stepped at once in the Zenoh
 callback (the sensor rate sets the pace; no wait for a tick), and a deadline loop at
-rates.control_hz is the watchdog: it vents on stale state, keeps the duty flowing
-to board-io when no state arrives, and publishes the status. `drive = "tick"`
+rates.control_hz (at most WATCHDOG_MAX_HZ, 100 Hz) is the watchdog: it vents on stale
+state, keeps the duty flowing to board-io when no state arrives, and publishes the status. `drive = "tick"`
 (control.drive in the hand config; the env SOFTHAND_CONTROL_DRIVE overrides it for benchmarks)
 is the classic alternative: the deadline loop takes the newest state from a
 RingChannel(1) and steps on every tick. docs/control.md compares the two.
@@ -22,6 +22,7 @@ from collections import deque
 
 import zenoh
 
+from softhand import realtime
 from softhand.bus import Node
 from softhand.config import Drive, Transfer
 from softhand.contract import CmdVerdict, ContractError, FingerCmd, FingerControl, FingerDuty, FingerState
@@ -46,6 +47,7 @@ def _setting(cfg, name: str, default: str) -> str:
     return os.environ.get(f"SOFTHAND_CONTROL_{name.upper()}") or getattr(cfg.control, name, None) or default
 
 
+WATCHDOG_MAX_HZ = 100.0  # state drive: the deadline loop's rate cap (it steps nothing while states flow)
 CONTROL_MAX_HZ = 100.0  # FingerControl rate cap: at 60 Hz every step, at 1 kHz every 10 ms (and on changes)
 CONTROL_MIN_PERIOD_S = 1.0 / CONTROL_MAX_HZ - 1e-4  # a 100 Hz loop's jitter must not halve it
 
@@ -76,10 +78,14 @@ class FingerController:
             self.sub_state = node.subscribe(TOPICS.finger_state, self._on_state_store, finger=finger)
         else:
             self.sub_state = node.subscribe(TOPICS.finger_state, ring=1, finger=finger)
-        self.loop = DeadlineLoop(cfg.rates.control_hz)
+        # state drive: the loop is only the watchdog (stale state, keep-alive, status), so above
+        # WATCHDOG_MAX_HZ it does not wake at control_hz and compete with the states for the CPU
+        hz = cfg.rates.control_hz if self.drive != Drive.STATE else min(cfg.rates.control_hz, WATCHDOG_MAX_HZ)
+        self.loop = DeadlineLoop(hz)
+        self.gc_watch: realtime.GcWatch | None = None
         node.info.update({"finger": finger, "drive": drive, "transfer": transfer,
                           "control_hz": cfg.rates.control_hz, "kp": self.logic.pi.kp, "ki": self.logic.pi.ki,
-                          "law": str(self.logic.pi.law)})
+                          "law": str(self.logic.pi.law), "loop_hz": hz})
 
     # ------------------------------------------------------------ inputs (decoded and checked by the Node)
     def _on_state(self, st: FingerState) -> None:
@@ -198,12 +204,15 @@ class FingerController:
             "lateness_p99_ms": round(j["lateness_p99_ms"], 4) if j["ticks"] > 2 else -1.0,
             "latency_p50_ms": round(percentile(lat, 50), 4) if lat else -1.0,
             "latency_p99_ms": round(percentile(lat, 99), 4) if lat else -1.0})
+        if self.gc_watch is not None:
+            self.node.info.update(self.gc_watch.info())
         self.node.state = "fault" if lg.fault else "running"
         self.node.publish_status(force=True)
 
     # ------------------------------------------------------------ lifetime
     def run(self) -> None:
         self.node.state = "running"
+        self.gc_watch = realtime.after_startup(self.cfg.realtime)
         stop = self.node.stop
         while not stop:
             # the stale-state vent does not wait for the next tick: wake exactly when the
@@ -255,9 +264,11 @@ def main(args) -> int:
         return 2
     drive = _setting(cfg, "drive", Drive.STATE)
     transfer = _setting(cfg, "transfer", Transfer.BUMPLESS)
+    rt = realtime.apply_scheduling(cfg.realtime)  # before the session: Zenoh's threads inherit it
     node = Node(f"finger-controller-{finger}", cfg.hand.id, args.endpoint, args.zenoh_config, cfg.rates.status_hz)
     ctl = None
     try:
+        node.info.update(rt)
         ctl = FingerController(node, cfg, finger, drive, transfer)
         log.info("finger %d: drive=%s transfer=%s control_hz=%g gains kp=%g ki=%g (profile %s)", finger, drive,
                  transfer, cfg.rates.control_hz, ctl.logic.pi.kp, ctl.logic.pi.ki, cfg.control.profile)

@@ -21,6 +21,7 @@ import time
 
 import zenoh
 
+from softhand import realtime
 from softhand.bus import LatencyLog, Node, decoder
 from softhand.contract import FINGERS
 from softhand.topics import TOPICS
@@ -47,6 +48,7 @@ class ForceEstimatorService:
         self._t_max_ns = 0
         self._t_n = 0
         self._cpu_sum_ns = 0
+        self.gc_watch: realtime.GcWatch | None = None
         self.pubs = {}
         self.queryables = []
         self.sub = None
@@ -134,6 +136,8 @@ class ForceEstimatorService:
         node.counters["model_loads"] = sum(s.loads for s in self.watcher.slots.values())
         node.counters["model_errors"] = sum(s.errors for s in self.watcher.slots.values())
         node.counters["irregular_dt"] = self.est.clock.irregular
+        if self.gc_watch is not None:
+            node.info.update(self.gc_watch.info())
         n = self._t_n
         if n:
             node.info["step_us_avg"] = round(self._t_sum_ns / n / 1e3, 2)
@@ -154,6 +158,7 @@ class ForceEstimatorService:
 
     def run(self) -> int:
         self.start()
+        self.gc_watch = realtime.after_startup(self.cfg.realtime)
         next_poll = time.monotonic() + MODEL_POLL_S
         period = min(0.1, 1.0 / max(self.cfg.rates.status_hz, 0.1))
         while True:
@@ -185,8 +190,10 @@ def main(args) -> int:
 
     cfg = hand_config(args)
     est = Estimator(cfg)  # builds the ADC tables before touching the bus
+    rt = realtime.apply_scheduling(cfg.realtime)  # before the session: Zenoh's threads inherit it
     node = Node("force-estimator", cfg.hand.id, args.endpoint, getattr(args, "zenoh_config", None),
                 status_hz=cfg.rates.status_hz)
+    node.info.update(rt)
     svc = ForceEstimatorService(cfg, node, est)
     try:
         return svc.run()

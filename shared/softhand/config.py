@@ -219,6 +219,15 @@ class SimSection:
 
 
 @dataclass
+class RealtimeSection:
+    """Scheduling of the hot-path services (board-io, force-estimator, finger-controllers; softhand.realtime)."""
+
+    priority: int = _f(0, 0, 99)  # SCHED_FIFO priority where the OS permits it (CAP_SYS_NICE); 0 = normal
+    cpus: str = _f("")  # CPU list for them, e.g. "1" or "0-1"; "" = any CPU
+    gc_freeze: bool = _f(True)  # gc.freeze() after start-up and rare young collections
+
+
+@dataclass
 class HandConfig:
     hand: HandSection = field(default_factory=HandSection)
     serial: SerialSection = field(default_factory=SerialSection)
@@ -228,6 +237,7 @@ class HandConfig:
     control: ControlSection = field(default_factory=ControlSection)
     fingers: dict = field(default_factory=dict)  # int -> FingerSection
     sim: SimSection = field(default_factory=SimSection)
+    realtime: RealtimeSection = field(default_factory=RealtimeSection)
     source: str = ""
 
     # -------------------------------------------------------------- helpers
@@ -372,6 +382,12 @@ def hand_from_dict(data: dict, path: str | os.PathLike = "<dict>") -> HandConfig
     if cfg.control.profile not in profiles:
         raise ConfigError(path, "control.profile", cfg.control.profile, f"one of the profiles: {', '.join(profiles)}")
     # cross-field checks
+    try:
+        from .realtime import parse_cpus
+
+        parse_cpus(cfg.realtime.cpus)
+    except ValueError as err:
+        raise ConfigError(path, "realtime.cpus", cfg.realtime.cpus, f"a CPU list like \"1\" or \"0-1,3\" ({err})") from None
     e = cfg.estimator
     if e.contact_off_n > e.contact_on_n:
         raise ConfigError(path, "estimator.contact_off_n", e.contact_off_n, f"<= estimator.contact_on_n ({e.contact_on_n}) for hysteresis")
