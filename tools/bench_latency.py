@@ -56,7 +56,7 @@ STAGES = [
 
 # ------------------------------------------------------------------ bus run
 def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None, tmp: Path,
-              mode: str, extra_env: dict | None = None) -> dict:
+              mode: str, extra_env: dict | None = None, profile: Path | None = None) -> dict:
     from softhand.bus import open_session
     from softhand.launcher import Stack
 
@@ -80,12 +80,12 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
         c0 = bc.cpu_snapshot(pids)
         t0 = time.monotonic()
         end = t0 + seconds + 0.5
-        profilers = start_profilers(pids, profile, rate, seconds - 1.0) if profile else []
+        profilers = start_profilers(pids, profile or tmp / f"perf-{rate}", rate, seconds - 1.0, spy=bool(profile))
         while time.monotonic() < end:
             time.sleep(min(5.0, max(0.0, end - time.monotonic())))
             load.append(bc.loadavg()[0])
         c1 = bc.cpu_snapshot(pids)
-        prof = finish_profilers(profilers) if profile else None
+        prof = finish_profilers(profilers, rate * max(1, int(seconds - 1.0)))
         wall = time.monotonic() - t0
         rss = {n: round(bc.proc_rss_mb(p), 1) for n, p in pids.items() if _alive(p)}
         s.close()
@@ -96,17 +96,20 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
     res = analyse(log_base, t_begin_ns + int(warmup_s * 1e9), frames, rate)
     res.update(rate_hz=rate, cpu_pct=cpu, rss_mb=rss, loadavg_during=load, zenoh_config=zenoh_config or "default",
                wall_s=round(wall, 1))
-    if prof is not None:
-        res["profile"] = prof
+    res["profile"] = prof
+    res["ctx_switches_per_frame"] = {n: v["ctx_switches_per_frame"] for n, v in prof.items()
+                                     if "ctx_switches_per_frame" in v}
     return res
 
 
 PROFILED = ("board-io", "force-estimator", "finger-controller-1", "sim-board", "router")
 
 
-def start_profilers(pids: dict[str, int], out: Path, rate: int, seconds: float) -> list:
-    """py-spy (every thread, native frames, collapsed stacks) and `perf stat` (CPU time, context
-    switches, migrations) on each hot-path process, for `seconds` of the measuring window."""
+def start_profilers(pids: dict[str, int], out: Path, rate: int, seconds: float, spy: bool) -> list:
+    """`perf stat` (CPU time, context switches, migrations) on each hot-path process for `seconds` of the
+    measuring window, and with `spy` py-spy too (every thread, native frames, collapsed stacks). py-spy
+    stops the process at every sample (native frames need it): its runs' latency and perf figures are
+    not the service's own, only its profile is."""
     import shutil
     import subprocess
 
@@ -114,24 +117,28 @@ def start_profilers(pids: dict[str, int], out: Path, rate: int, seconds: float) 
     spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
     procs = []
     d = str(max(1, int(seconds)))
-    for name in PROFILED:
+    for name in PROFILED if spy else tuple(pids):
         pid = pids.get(name)
         if pid is None:
             continue
+        if shutil.which("perf"):
+            st = out / f"{name}-{rate}hz.perf"
+            cmd = ["perf", "stat", "-x", ",", "-e", "task-clock,context-switches,cpu-migrations", "-p", str(pid),
+                   "-o", str(st), "--", "sleep", d]
+            procs.append((name, "perf", st, subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
+                                                              stderr=subprocess.DEVNULL)))
+        if not spy:
+            continue
         raw = out / f"{name}-{rate}hz.txt"
-        cmd = [spy, "record", "--pid", str(pid), "--duration", d, "--rate", "250", "--format", "raw", "--native",
-               "--threads", "--nonblocking", "--output", str(raw)]
+        cmd = [spy, "record", "--pid", str(pid), "--duration", d, "--rate", "200", "--format", "raw", "--native",
+               "--threads", "--output", str(raw)]  # --native cannot be --nonblocking
         procs.append((name, "py-spy", raw, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                                             text=True)))
-        st = out / f"{name}-{rate}hz.perf"
-        cmd = ["perf", "stat", "-x", ",", "-e", "task-clock,context-switches,cpu-migrations", "-p", str(pid),
-               "-o", str(st), "--", "sleep", d]
-        procs.append((name, "perf", st, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)))
     return procs
 
 
-def finish_profilers(procs: list) -> dict:
-    """Per process: perf's counters and where py-spy's collapsed stacks are."""
+def finish_profilers(procs: list, frames: int) -> dict:
+    """Per process: perf's counters (and context switches per sensor frame), where py-spy's stacks are."""
     out: dict[str, dict] = {}
     for name, kind, path, p in procs:
         try:
@@ -142,6 +149,8 @@ def finish_profilers(procs: list) -> dict:
         o = out.setdefault(name, {})
         if kind == "perf":
             o["perf"] = read_perf_stat(path)
+            if "context-switches" in o["perf"]:
+                o["ctx_switches_per_frame"] = round(o["perf"]["context-switches"] / max(1, frames), 2)
         else:
             o["py_spy"] = str(path) if path.exists() else "failed: " + str(err or "")[-300:]
     return out
@@ -519,7 +528,7 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
 
     pooled: dict[str, list] = {n: [] for n, _ in variants}
     acc = {n: {"frames": 0, "answered": 0, "unanswered": 0, "later_than_period": 0, "cpu": [], "load": [],
-               "stages": []} for n, _ in variants}
+               "stages": [], "ctx": []} for n, _ in variants}
     runs = []
     for rep in range(a.repeat):
         for name, env in variants:
@@ -532,6 +541,7 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
             for k in ("frames", "answered", "unanswered", "later_than_period"):
                 x[k] += r[k]
             x["cpu"].append(r["cpu_pct"])
+            x["ctx"].append(r.get("ctx_switches_per_frame", {}))
             x["load"] += r.get("loadavg_during", [])
             x["stages"].append(r["stages"])
             runs.append({"variant": name, "rep": rep, "e2e": r["e2e"], "stages": r["stages"], "cpu_pct": r["cpu_pct"],
@@ -554,6 +564,11 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
                 cpu.setdefault(k, []).append(val)
         cpu_avg = {k: round(sum(vs) / len(vs), 2) for k, vs in cpu.items()}
         hand = round(sum(val for k, val in cpu_avg.items() if k != "sim-board"), 2)  # router included
+        ctx: dict[str, list] = {}
+        for c in x["ctx"]:
+            for k, val in c.items():
+                ctx.setdefault(k, []).append(val)
+        ctx_avg = {k: round(sum(vs) / len(vs), 1) for k, vs in ctx.items()}
         stage_p50 = {k: round(float(np.median([s[k].get("p50_us", np.nan) for s in x["stages"]])), 1)
                      for k, _ in STAGES}
         pv = {"n": int(v.size)}
@@ -562,7 +577,8 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
             pv["max_us"] = round(float(v.max()), 1)
         pv.update(frames=x["frames"], unanswered=x["unanswered"], later_than_period=x["later_than_period"],
                   late_pct=round(100.0 * x["later_than_period"] / max(1, x["frames"] * len(FINGERS)), 3),
-                  cpu_pct=cpu_avg, cpu_hand_services_pct=hand, cpu_sim_board_pct=cpu_avg.get("sim-board"),
+                  cpu_pct=cpu_avg, cpu_hand_services_pct=hand, ctx_switches_per_frame=ctx_avg,
+                  ctx_hand_per_frame=round(sum(v for k, v in ctx_avg.items() if k != "sim-board"), 1), cpu_sim_board_pct=cpu_avg.get("sim-board"),
                   stage_p50_us=stage_p50, loadavg=[min(x["load"], default=0), max(x["load"], default=0)])
         if v.size:
             pv["ratio_p50_vs_plain"] = round(pv["p50_us"] / base_plain["p50_us"], 2)
@@ -576,6 +592,7 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
                           ("p99_us", "p99 µs"), ("p99.9_us", "p99.9 µs"), ("late_pct", "late %"),
                           ("unanswered", "unanswered"), ("ratio_p50_vs_plain", "p50 / plain"),
                           ("cpu_hand_services_pct", "CPU hand %"), ("cpu_sim_board_pct", "CPU sim %"),
+                          ("ctx_hand_per_frame", "ctx sw/frame"),
                           ("load", "load avg")]))
     print("\nstage p50 (µs, median over repetitions):")
     print(bc.table([{"what": n, **out["pooled"][n]["stage_p50_us"]} for n, _ in variants],

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Where the CPU goes: a summary of the py-spy profiles `tools/bench_latency.py --profile DIR` takes.
 
-py-spy samples every thread of a service at 250 Hz without `--idle`, so a sample is a moment
+py-spy samples every thread of a service at 200 Hz without `--idle`, so a sample is a moment
 the thread was running (on the CPU or runnable), in Python or native code (`--native`: Zenoh's
 Rust frames too). Per file: the share of samples per thread, the frames that hold the most
 samples themselves (self) and including their callees (total), and perf's counters.

@@ -405,12 +405,19 @@ class Node:
         return self.session.declare_publisher(key, encoding=enc)
 
     def subscribe(self, key: str | Topic, callback: Callable | None = None, ring: int | None = None, *,
-                  finger: int | None = None, service: str | None = None, pass_sample: bool = False):
+                  finger: int | None = None, service: str | None = None, pass_sample: bool = False,
+                  direct: bool | None = None):
         """Callback subscriber, or with `ring=N` a ring keeping only the newest N.
 
         With a Topic the callback gets the decoded, validated message (`callback(msg)`, or
         `callback(msg, sample)` with `pass_sample`); a bad payload, or one whose `finger`
         field names another finger than its key, is counted in `bad_msgs` and dropped here.
+
+        `direct`: run the callback in the Zenoh thread that received the sample. zenoh-python
+        otherwise hands every sample through a channel to a helper thread of its own, one more
+        thread to wake per message (docs/decisions/0022). Default: direct for the control path
+        (topics with real-time QoS), whose callbacks are short and never block; a slow callback
+        there would hold up the link it came on.
         """
         if isinstance(key, Topic):
             dec = decoder(key, finger)
@@ -425,10 +432,17 @@ class Node:
             def typed(sample):
                 msg = dec(sample)
                 return cb(msg, sample) if pass_sample else cb(msg)
-            return self.session.declare_subscriber(k, self._guard(typed, k))
+            return self.session.declare_subscriber(k, self._handler(self._guard(typed, k), key, direct))
         if ring is not None:
             return self.session.declare_subscriber(key, zenoh.handlers.RingChannel(ring))
-        return self.session.declare_subscriber(key, self._guard(callback, key))
+        return self.session.declare_subscriber(key, self._handler(self._guard(callback, key), key, direct))
+
+    @staticmethod
+    def _handler(fn: Callable, key: str | Topic, direct: bool | None):
+        if direct is None:
+            topic = key if isinstance(key, Topic) else (TOPICS.of_key(key) or (None,))[0]
+            direct = topic is not None and topic.qos.priority == "REAL_TIME"
+        return zenoh.handlers.Callback(fn, indirect=not direct)
 
     def _guard(self, callback, sub_key: str = ""):
         def run(sample):

@@ -223,6 +223,7 @@ class RealtimeSection:
     """Scheduling of the hot-path services (board-io, force-estimator, finger-controllers; softhand.realtime)."""
 
     priority: int = _f(0, 0, 99)  # SCHED_FIFO priority where the OS permits it (CAP_SYS_NICE); 0 = normal
+    nice: int = _f(0, -20, 19)  # with priority 0: the ordinary scheduler's nice value (below 0 needs CAP_SYS_NICE)
     cpus: str = _f("")  # CPU list for them, e.g. "1" or "0-1"; "" = any CPU
     gc_freeze: bool = _f(True)  # gc.freeze() after start-up and rare young collections
 

@@ -13,8 +13,8 @@ made so far out of the collector's reach and raises the thresholds. Neither need
 privileges to be safe: a priority the OS refuses (no CAP_SYS_NICE, a container) is
 reported in the service status and the service runs at normal priority.
 
-The hand config's `[realtime]` section sets them; `SOFTHAND_RT_PRIORITY`, `SOFTHAND_CPUS`
-and `SOFTHAND_GC_FREEZE` override it (benchmarks compare settings side by side).
+The hand config's `[realtime]` section sets them; `SOFTHAND_RT_PRIORITY`, `SOFTHAND_NICE`,
+`SOFTHAND_CPUS` and `SOFTHAND_GC_FREEZE` override it (benchmarks compare settings side by side).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import time
 log = logging.getLogger("softhand.realtime")
 
 ENV_PRIORITY = "SOFTHAND_RT_PRIORITY"
+ENV_NICE = "SOFTHAND_NICE"
 ENV_CPUS = "SOFTHAND_CPUS"
 ENV_GC_FREEZE = "SOFTHAND_GC_FREEZE"
 
@@ -74,6 +75,14 @@ def apply_scheduling(rt_cfg) -> dict[str, str]:
             log.warning("real-time priority %d refused (%s): running at normal priority", prio, e.strerror or e)
     else:
         info["sched"] = "other"
+    nice = int(_setting(rt_cfg, "nice", ENV_NICE, 0))
+    if nice and not info["sched"].startswith("fifo"):  # a nice value means nothing to a SCHED_FIFO thread
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)  # Linux: this thread, inherited by the ones it starts
+            info["sched"] += f" nice:{nice}"
+        except (PermissionError, OSError) as e:
+            info["sched"] += f" (nice:{nice} refused: {e.strerror or e})"
+            log.warning("nice %d refused (%s)", nice, e.strerror or e)
     cpus_text = str(_setting(rt_cfg, "cpus", ENV_CPUS, ""))
     if cpus_text:
         try:
