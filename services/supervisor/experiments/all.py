@@ -34,7 +34,7 @@ from softhand import paths
 from softhand.registry import PAPER_EXPERIMENTS
 
 from .. import tables as T
-from ..framework import _atomic_write
+from ..results import _atomic_write
 
 ORDER = PAPER_EXPERIMENTS
 
