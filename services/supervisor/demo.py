@@ -20,6 +20,7 @@ from pathlib import Path
 
 from . import tables as T
 from .experiments import all as all_exp
+from .reproduction import write_reproduction
 
 DEMO_FORCES = "3,2,1"
 DEMO_OBJECTS = "plastic-cup,paper-cup,eggshell"
@@ -93,7 +94,7 @@ def demo(args) -> int:
     else:
         done = all_exp.run_plan(args, root, plan(args), "demo")
     wall = time.monotonic() - t0
-    all_exp.write_reproduction(root, done, wall, "demo")
+    write_reproduction(root, done, wall, "demo")
     _print_summary(root, done, wall)
     rcs = [r["rc"] for k, r in done.items() if not k.startswith("_")]
     return 130 if 130 in rcs else (max(rcs) if rcs else 0)

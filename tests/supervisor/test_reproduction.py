@@ -1,9 +1,9 @@
-"""REPRODUCTION.md's difference column is computed from the numbers (services/supervisor/experiments/all.py)."""
+"""REPRODUCTION.md's difference column is computed from the numbers (services/supervisor/reproduction.py)."""
 
 from __future__ import annotations
 
+from softhand_services.supervisor import reproduction as A
 from softhand_services.supervisor import tables as T
-from softhand_services.supervisor.experiments import all as A
 
 
 def _step(up_truth):
