@@ -298,7 +298,7 @@ def main(argv=None) -> int:
 
     if args.child:  # one variant in this (fresh) process; the result as JSON on stdout
         if args.output_max_rows:
-            from softhand_services.recorder import main as m
+            from softhand_services.recorder import recorder as m  # the module whose Recorder reads it
 
             m.OUTPUT_MAX_ROWS = args.output_max_rows
         r = run_variant(args.child, args.minutes, args.sample_min, args.file_flush_s, args.trim, args.keep)
