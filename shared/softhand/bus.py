@@ -8,135 +8,37 @@ counters, reusable publishers, and rate-limited logging of bad input.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
-import re
 import signal
-import socket
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
-from typing import Any, Generic, TypeVar
 
 import zenoh
 
-from . import paths, security
-from .config import DEFAULT_ENDPOINT
-from .contract import ContractError, Keys, Message, ServiceStatus
-from .topics import TOPICS, QoS, Topic
+from .contract import ContractError, Keys, ServiceStatus
+from .latency import LatencyLog, read_latency_log
+from .pubsub import TypedPublisher, TypedRing, decoder, query, typed_publisher, typed_subscriber, zenoh_qos
+from .session import (
+    BUS_MODES,
+    ZENOH_DIR,
+    bus_mode,
+    default_endpoint,
+    free_port,
+    make_config,
+    open_session,
+    zenoh_error_text,
+)
+from .topics import TOPICS, Topic
 
-M = TypeVar("M", bound=Message)
+__all__ = ["BUS_MODES", "LIFE_FD_ENV", "ZENOH_DIR", "AlreadyRunning", "LatencyLog", "Node", "RateLimitedLog",
+           "StopFlag", "TypedPublisher", "TypedRing", "bus_mode", "decoder", "default_endpoint", "free_port",
+           "live_services", "make_config", "open_session", "query", "read_latency_log", "setup_logging",
+           "typed_publisher", "typed_subscriber", "wait_for_services", "watch_launcher", "zenoh_error_text",
+           "zenoh_qos"]
 
 log = logging.getLogger("softhand")
-
-ZENOH_DIR = paths.resource("zenoh")
-_FALLBACK = {
-    "client": '{mode:"client", connect:{endpoints:[]}, scouting:{multicast:{enabled:false}, gossip:{enabled:false}},'
-    ' transport:{link:{tx:{lease:1000, keep_alive:4, queue:{size:{real_time:16}}}}}}',
-    "router": '{mode:"router", listen:{endpoints:[]}, scouting:{multicast:{enabled:false}, gossip:{enabled:false}},'
-    ' transport:{link:{tx:{lease:1000, keep_alive:4, queue:{size:{real_time:16}}}}}}',
-}
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (a private bus: tests, --sim runs, benchmarks)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def default_endpoint() -> str:
-    return os.environ.get("SOFTHAND_ENDPOINT") or DEFAULT_ENDPOINT
-
-
-BUS_MODES = ("client", "peer")
-
-
-def bus_mode() -> str:
-    """How services join the bus: `peer` (default) or `client` of the router (env SOFTHAND_BUS_MODE).
-
-    peer: each service also listens on its own loopback port and links directly to the
-    peers it learns of by gossip through the router (deploy/zenoh/peer.json5); one TCP
-    hop per message instead of two, and control data keeps flowing while the router
-    restarts. client: every message through the router (deploy/zenoh/service.json5).
-    docs/decisions/0011-peer-mode-default.md has the measurements and the trade-offs.
-    """
-    m = (os.environ.get("SOFTHAND_BUS_MODE") or "peer").strip().lower()
-    if m not in BUS_MODES:
-        raise ValueError(f"SOFTHAND_BUS_MODE={m!r}: expected one of {', '.join(BUS_MODES)}")
-    return m
-
-
-def make_config(endpoint: str | None = None, mode: str = "client", config_file: str | None = None,
-                identity: str | None = None) -> zenoh.Config:
-    """A Zenoh config from deploy/zenoh (or `config_file`), endpoint overridden, secured.
-
-    Multicast scouting is forced off whatever the file says: this machine must
-    never send discovery traffic off loopback. Unless the insecure development mode
-    was asked for (`--insecure`), the session gets `identity`'s mTLS certificate and
-    the access-control table, and every tcp/ endpoint becomes tls/ (softhand.security).
-    """
-    endpoint = endpoint or default_endpoint()
-    default_file = {"router": "router.json5", "peer": "peer.json5"}.get(mode, "service.json5")
-    path = Path(config_file) if config_file else ZENOH_DIR / default_file
-    if path.exists():
-        cfg = zenoh.Config.from_file(str(path))
-    else:
-        cfg = zenoh.Config.from_json5(_FALLBACK["router" if mode == "router" else "client"])
-        if mode == "peer":
-            cfg.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-            cfg.insert_json5("scouting/gossip", '{enabled: true, multihop: false}')
-    cfg.insert_json5("mode", json.dumps(mode))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    if mode == "router" and bus_mode() == "peer":
-        cfg.insert_json5("scouting/gossip/enabled", "true")  # tell peers each other's listeners
-    if mode == "router" and config_file is not None:  # a host's router: its LAN listeners and the hand's
-        eps = security.config_endpoints(cfg, "listen/endpoints")
-        cfg.insert_json5("listen/endpoints", json.dumps(eps + [endpoint] * (endpoint not in eps)))
-    elif config_file is None or endpoint != DEFAULT_ENDPOINT:
-        key = "listen/endpoints" if mode == "router" else "connect/endpoints"
-        cfg.insert_json5(key, json.dumps([endpoint]))
-    if security.insecure():
-        for key in ("listen/endpoints", "connect/endpoints"):
-            for ep in security.config_endpoints(cfg, key):
-                security.check_endpoint(ep)
-    else:
-        ident = "router" if mode == "router" else security.identity_for(identity or security.default_identity())
-        security.ensure_credentials()
-        security.apply_security(cfg, ident)
-    return cfg
-
-
-def open_session(endpoint: str | None = None, mode: str = "client", config_file: str | None = None,
-                 wait_s: float | None = 30.0, identity: str | None = None) -> zenoh.Session:
-    """Open a session as `identity` (default: the operator, or $SOFTHAND_IDENTITY); a client
-    retries until the router answers (services may start first).
-
-    Once open, a client reconnects by itself when the router restarts (about 1 s here).
-    """
-    deadline = None if wait_s is None else time.monotonic() + wait_s
-    delay = 0.05
-    while True:
-        try:
-            return zenoh.open(make_config(endpoint, mode, config_file, identity))
-        except zenoh.ZError as e:
-            if mode == "router" or deadline is not None and time.monotonic() + delay > deadline:
-                raise ConnectionError(f"cannot reach the softhand router at {endpoint or default_endpoint()}: "
-                                      f"{zenoh_error_text(e)}") from None
-            time.sleep(delay)
-            delay = min(delay * 2, 0.5)
-
-
-_RUST_AT = re.compile(r"\s*\bat /\S+?\.rs:\d+(?::\d+)?\.?")
-
-
-def zenoh_error_text(e: BaseException) -> str:
-    """A Zenoh error for people: without the Rust source paths (`at /root/.cargo/...rs:447.`)."""
-    text = _RUST_AT.sub("", str(e)).strip()
-    m = re.search(r'msg: "(.*?)"', text)  # Json5Err(Message { msg: "...", location: ... })
-    return m.group(1) if m else text
 
 
 class StopFlag:
@@ -209,124 +111,6 @@ class RateLimitedLog:
         else:
             self._suppressed[kind] = self._suppressed.get(kind, 0) + 1
 
-
-def zenoh_qos(q: QoS) -> dict[str, Any]:
-    """declare_publisher keyword arguments of a topic's QoS."""
-    return {"priority": getattr(zenoh.Priority, q.priority), "express": q.express,
-            "congestion_control": getattr(zenoh.CongestionControl, q.congestion)}
-
-
-def decoder(topic: Topic[M], finger: int | None = None) -> Callable[[Any], M]:
-    """sample -> validated message of `topic` (raises ContractError), the finger checked against the key."""
-    cls = topic.message
-    if cls is None:
-        raise ValueError(f"topic {topic.name} carries no message")
-    decode = cls.decode
-    if not (topic.per_finger and "finger" in cls.SPEC):
-        return lambda sample: decode(sample.payload.to_bytes())
-
-    def dec(sample) -> M:
-        msg = decode(sample.payload.to_bytes())
-        want = finger
-        if want is None:
-            m = topic.match(str(sample.key_expr))
-            want = m["finger"] if m is not None else None
-        got = getattr(msg, "finger", None)
-        if got != want:
-            raise ContractError(f"finger {got} in the payload but the key names finger {want}")
-        return msg
-    return dec
-
-
-def typed_subscriber(session: zenoh.Session, topic: Topic[M], hand: str, callback: Callable[..., Any],
-                     on_bad: Callable[[str, Exception], None], *, finger: int | None = None,
-                     service: str | None = None, pass_sample: bool = False):
-    """Subscribe any session to a topic: `callback(msg)` (or `(msg, sample)`) with the decoded,
-    validated message; a bad payload goes to `on_bad(key, error)` and never to `callback`."""
-    dec = decoder(topic, finger)
-
-    def run(sample):
-        try:
-            msg = dec(sample)
-        except ContractError as e:
-            on_bad(str(sample.key_expr), e)
-            return
-        if pass_sample:
-            callback(msg, sample)
-        else:
-            callback(msg)
-    return session.declare_subscriber(topic.key(hand, finger, service), run)
-
-
-def query(session: zenoh.Session, topic: Topic[M], hand: str, finger: int | None = None,
-          timeout_s: float = 0.5) -> list[M]:
-    """Ask a queryable topic: the valid replies, decoded (error replies and bad payloads are skipped)."""
-    cls = topic.message
-    if not topic.queryable or cls is None:
-        raise ValueError(f"topic {topic.name} is not queryable")
-    out = []
-    for reply in session.get(topic.key(hand, finger), timeout=timeout_s):
-        ok = reply.ok
-        if ok is None:
-            continue
-        try:
-            out.append(cls.decode(ok.payload.to_bytes()))
-        except ContractError:
-            continue
-    return out
-
-
-def typed_publisher(session: zenoh.Session, topic: Topic[M], hand: str, finger: int | None = None,
-                    service: str | None = None) -> TypedPublisher[M]:
-    return TypedPublisher(session, topic, hand, finger, service)
-
-
-class TypedPublisher(Generic[M]):
-    """A declared publisher of one topic: puts messages (or their bytes) with the topic's QoS and encoding."""
-
-    def __init__(self, session: zenoh.Session, topic: Topic[M], hand: str, finger: int | None = None,
-                 service: str | None = None):
-        if topic.per_finger and finger is None:
-            raise ValueError(f"topic {topic.name} is per finger: give finger=")
-        self.topic, self.finger = topic, finger
-        self.key = topic.key(hand, finger, service)
-        self._cls = topic.message
-        self._check_finger = topic.per_finger and self._cls is not None and "finger" in self._cls.SPEC
-        self._pub = session.declare_publisher(self.key, encoding=zenoh.Encoding(topic.encoding),
-                                              **zenoh_qos(topic.qos))
-
-    def put(self, msg: M | bytes) -> None:
-        if isinstance(msg, (bytes, bytearray)):  # pre-encoded on a hot path (board-io's sensor frames)
-            self._pub.put(msg)
-            return
-        if type(msg) is not self._cls:
-            raise TypeError(f"{self.key} carries {self.topic.encoding}, not {type(msg).__name__}")
-        if self._check_finger and msg.finger != self.finger:  # type: ignore[attr-defined]
-            raise ValueError(f"finger {msg.finger} message on finger {self.finger}'s key")  # type: ignore[attr-defined]
-        self._pub.put(msg.encode())
-
-    def undeclare(self) -> None:
-        self._pub.undeclare()
-
-
-class TypedRing(Generic[M]):
-    """A RingChannel subscriber that hands out decoded messages; bad ones are counted and skipped."""
-
-    def __init__(self, sub, dec: Callable[[Any], M], on_bad: Callable[[str, Exception], None]):
-        self._sub, self._dec, self._on_bad = sub, dec, on_bad
-
-    def try_recv(self) -> M | None:
-        while True:
-            sample = self._sub.try_recv()
-            if sample is None:
-                return None
-            try:
-                return self._dec(sample)
-            except ContractError as e:
-                self._on_bad(str(sample.key_expr), e)
-
-    def undeclare(self) -> None:
-        self._sub.undeclare()
 
 
 class Node:
@@ -523,73 +307,3 @@ def wait_for_services(session: zenoh.Session, keys: Keys, names, timeout_s: floa
         if not missing or time.monotonic() >= deadline:
             return missing
         time.sleep(0.1)
-
-
-class LatencyLog:
-    """Raw per-message timestamps for the benchmarks (tools/bench_latency.py), off by default.
-
-    Enabled by the environment: `SOFTHAND_LATENCY_LOG=PATH` makes each service that
-    supports it append fixed-size rows of little-endian int64 to `PATH` + `suffix`
-    (board-io: `PATH` itself for its duty writes, `PATH.sensors` for its sensor
-    publishes; force-estimator: `PATH.estimator`). Rows are kept in memory and
-    written when 1 MB has gathered and on `close()` (the services call it on exit),
-    so the hot path costs one `struct.pack_into`-sized append.
-    """
-
-    ENV = "SOFTHAND_LATENCY_LOG"
-
-    def __init__(self, path: str, fields: tuple[str, ...]):
-        import struct
-
-        self.path = path
-        self.fields = fields
-        self._st = struct.Struct("<" + "q" * len(fields))
-        self._buf = bytearray()
-        self._lock = threading.Lock()
-        self.rows = 0
-        with open(path, "wb") as f:  # a fresh file per process start
-            f.write(("#softhand-latency-log v1 " + ",".join(fields) + "\n").encode())
-
-    @classmethod
-    def from_env(cls, suffix: str, fields: tuple[str, ...]) -> LatencyLog | None:
-        base = os.environ.get(cls.ENV)
-        if not base:
-            return None
-        try:
-            return cls(base + suffix, fields)
-        except OSError as e:
-            log.warning("latency log %s%s: %s (disabled)", base, suffix, e)
-            return None
-
-    def add(self, *row: int) -> None:
-        with self._lock:
-            self._buf += self._st.pack(*row)
-            self.rows += 1
-            if len(self._buf) >= 1 << 20:
-                self._flush_locked()
-
-    def _flush_locked(self) -> None:
-        if self._buf:
-            with open(self.path, "ab") as f:
-                f.write(self._buf)
-            self._buf.clear()
-
-    def close(self) -> None:
-        with self._lock:
-            try:
-                self._flush_locked()
-            except OSError as e:
-                log.warning("latency log %s: %s", self.path, e)
-
-
-def read_latency_log(path: str):
-    """(fields, rows as a list of tuples) of a file written by LatencyLog."""
-    import struct
-
-    with open(path, "rb") as f:
-        data = f.read()
-    head, _, body = data.partition(b"\n")
-    fields = tuple(head.decode().split(" ", 2)[2].split(","))
-    st = struct.Struct("<" + "q" * len(fields))
-    n = len(body) // st.size
-    return fields, [st.unpack_from(body, i * st.size) for i in range(n)]
