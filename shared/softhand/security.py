@@ -24,119 +24,30 @@ import os
 import stat
 import sys
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 
-from .contract import FINGERS
+from .acl import (
+    ACL_TABLE,
+    IDENTITY_ALIASES,
+    IDENTITY_ENV,
+    PREFIX,
+    ROLES,
+    SERVICE_IDENTITIES,
+    Grant,
+    acl_config,
+    default_identity,
+    identity_for,
+    set_default_identity,
+)
 
 log = logging.getLogger("softhand.security")
 
 INSECURE_ENV = "SOFTHAND_INSECURE"
 CREDS_ENV = "SOFTHAND_CREDENTIALS_DIR"
-IDENTITY_ENV = "SOFTHAND_IDENTITY"
 
-# ------------------------------------------------------------ the access-control table
-# One row per identity: the key expressions (below `softhand/<hand>/`) it may PUT, and whether it
-# may declare liveliness tokens / queryables. Every identity may subscribe and query. Anything not
-# listed is denied (default deny). `router` forwards what it accepted itself, so its peers trust it.
-PREFIX = "softhand/*"
-
-
-@dataclass(frozen=True)
-class Grant:
-    puts: tuple[str, ...] = ()
-    liveliness: bool = True  # may declare `alive/<name>` tokens (services, the supervisor)
-    queryable: tuple[str, ...] = ()  # key expressions it may answer queries on
-    doc: str = ""
-
-
-def _acl_table() -> dict[str, Grant]:
-    own = ("status/**",)  # every service publishes its own ServiceStatus
-    t = {
-        "router": Grant(puts=("**",), queryable=("**",), doc="forwards what its own ACL accepted"),
-        "board-io": Grant(puts=("board/*",) + own, doc="the only writer of sensor frames and board status"),
-        "force-estimator": Grant(puts=("finger/*/state",) + own, queryable=("calibration/*",),
-                                 doc="the only writer of contact-force states"),
-        "sim-board": Grant(puts=("sim/truth",) + own, doc="the simulator's ground truth"),
-        "operator": Grant(puts=("finger/*/cmd", "sim/scene", "sim/action") + own,
-                          doc="the supervisor and the CLI: commands and scenes"),
-        "recorder": Grant(puts=own, doc="records everything, commands nothing"),
-        "viewer": Grant(puts=(), liveliness=False, doc="dashboards, the launcher's watch: read only"),
-        # test-only: its certificate is made only by ensure_credentials(harness=True) (tests, benchmarks)
-        "harness": Grant(puts=("**",), queryable=("**",), doc="tests that impersonate a service; never made by `up`"),
-    }
-    for i in FINGERS:
-        t[f"finger-controller-{i}"] = Grant(puts=(f"finger/{i}/duty", f"finger/{i}/control") + own,
-                                            queryable=(f"finger/{i}/cmd",),  # command verdicts (CmdVerdict)
-                                            doc=f"the only writer of finger {i}'s valve duty")
-    return t
-
-
-ACL_TABLE: dict[str, Grant] = _acl_table()
-SERVICE_IDENTITIES = tuple(k for k in ACL_TABLE if k != "harness")
-ROLES = ("viewer", "operator")  # what `softhand bus-config --role` hands out
-# liveliness names that run under another identity's certificate
-IDENTITY_ALIASES = {"supervisor": "operator", "replay": "board-io", "launcher": "viewer", "status": "viewer"}
-
-
-_default_identity: str | None = None
-
-
-def set_default_identity(identity: str | None) -> None:
-    """This process's identity for sessions opened without one (tests: `harness`); not inherited by children."""
-    global _default_identity
-    _default_identity = identity if identity is None else identity_for(identity)
-
-
-def default_identity() -> str:
-    """A session opened with no identity is the operator's (the CLI, the supervisor), or $SOFTHAND_IDENTITY."""
-    return _default_identity or os.environ.get(IDENTITY_ENV) or "operator"
-
-
-def identity_for(name: str) -> str:
-    """The certificate a service or tool named `name` uses."""
-    name = IDENTITY_ALIASES.get(name, name)
-    if name not in ACL_TABLE:
-        raise ValueError(f"no bus identity {name!r}; known: {', '.join(ACL_TABLE)}")
-    return name
-
-
-def acl_config() -> dict:
-    """Zenoh `access_control` for every session: deny by default, ingress checked by certificate CN."""
-    rules = [
-        {"id": "read", "messages": ["declare_subscriber", "query", "liveliness_query", "declare_liveliness_subscriber"],
-         "flows": ["ingress"], "permission": "allow", "key_exprs": ["softhand/**", "@/**"]},
-        {"id": "egress", "messages": ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
-                                      "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"],
-         "flows": ["egress"], "permission": "allow", "key_exprs": ["**"]},
-    ]
-    subjects = [{"id": "any-cert"}]  # every link is mTLS: the CA vouches for each peer
-    policies = [{"rules": ["read", "egress"], "subjects": ["any-cert"]}]
-    for ident, g in ACL_TABLE.items():
-        sid = f"cn-{ident}"
-        subjects.append({"id": sid, "cert_common_names": [ident]})
-        mine = []
-        if g.puts:
-            rid = f"put-{ident}"
-            rules.append({"id": rid, "messages": ["put"], "flows": ["ingress"], "permission": "allow",
-                          "key_exprs": [p if ident in ("router", "harness") else f"{PREFIX}/{p}" for p in g.puts]})
-            mine.append(rid)
-        if g.liveliness:
-            rid = f"alive-{ident}"
-            # a liveliness query (a service checks no twin holds its name) is answered by token holders
-            rules.append({"id": rid, "messages": ["liveliness_token", "reply"], "flows": ["ingress"], "permission": "allow",
-                          "key_exprs": ["**"] if ident in ("router", "harness") else [f"{PREFIX}/alive/*"]})
-            mine.append(rid)
-        if g.queryable:
-            rid = f"answer-{ident}"
-            rules.append({"id": rid, "messages": ["declare_queryable", "reply"], "flows": ["ingress"],
-                          "permission": "allow",
-                          "key_exprs": list(g.queryable) if ident in ("router", "harness")
-                          else [f"{PREFIX}/{q}" for q in g.queryable]})
-            mine.append(rid)
-        if mine:
-            policies.append({"rules": mine, "subjects": [sid]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+# the access-control table lives in acl.py; these names are re-exported for the callers of security
+__all__ = ["ACL_TABLE", "IDENTITY_ALIASES", "IDENTITY_ENV", "PREFIX", "ROLES", "SERVICE_IDENTITIES", "Grant",
+           "acl_config", "default_identity", "identity_for", "set_default_identity"]
 
 
 # ------------------------------------------------------------ modes and endpoints
