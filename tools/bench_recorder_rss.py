@@ -166,7 +166,7 @@ def make_outputs(variant: str, path: str, file_flush_s: float, hand: str):
         rec.send_recording_name("bench rss")
         return [m.Output("file", rec, file_flush_s)]
     if variant == "recorder":
-        sinks = m.Sinks(SimpleNamespace(record=path, spawn=False, connect=None), hand, file_flush_s=file_flush_s)
+        sinks = m.Sinks(SimpleNamespace(record=path, spawn=False, connect=None, serve_web=False), hand, file_flush_s=file_flush_s)
         return [sinks.file_output()]
     return []
 

@@ -406,5 +406,5 @@ def main(args) -> int:
     from softhand.cli import hand_config
 
     cfg = hand_config(args)
-    svc = BoardIo(cfg, args.endpoint, getattr(args, "port", None), getattr(args, "zenoh_config", None))
+    svc = BoardIo(cfg, args.endpoint, args.port, args.zenoh_config)
     return svc.run()

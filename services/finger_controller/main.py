@@ -249,7 +249,7 @@ def main(args) -> int:
     from softhand.cli import hand_config
 
     cfg = hand_config(args)
-    finger = getattr(args, "finger", None)
+    finger = args.finger
     if finger not in range(1, cfg.hand.n_fingers + 1):
         log.error("--finger 1..%d is required", cfg.hand.n_fingers)
         return 2

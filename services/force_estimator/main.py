@@ -185,7 +185,7 @@ def main(args) -> int:
 
     cfg = hand_config(args)
     est = Estimator(cfg)  # builds the ADC tables before touching the bus
-    node = Node("force-estimator", cfg.hand.id, args.endpoint, getattr(args, "zenoh_config", None),
+    node = Node("force-estimator", cfg.hand.id, args.endpoint, args.zenoh_config,
                 status_hz=cfg.rates.status_hz)
     svc = ForceEstimatorService(cfg, node, est)
     try:

@@ -69,7 +69,7 @@ def main(args) -> int:
         sinks = Sinks(args, cfg.hand.id, flush_s, file_flush_s, file_footer)
         f = sinks.file_output()
         recorder = Recorder(node, [f] if f else [], tick_s=sinks.tick_s())
-        recorder.properties_from = getattr(args, "properties_from", None)
+        recorder.properties_from = args.properties_from
         recorder.start()
         if sinks.live:
             def attach():

@@ -81,7 +81,7 @@ def replay(args) -> int:
     if not path.exists():
         print(f"softhand replay: {path}: no such file", file=sys.stderr)
         return 2
-    speed = float(getattr(args, "speed", 1.0) or 1.0)
+    speed = float(args.speed)
     if speed <= 0:
         print("softhand replay: --speed must be > 0", file=sys.stderr)
         return 2
@@ -98,7 +98,7 @@ def replay(args) -> int:
     from softhand.bus import live_services
 
     boards = [s for s in live_services(node.session, node.keys, 1.0) if s in ("board-io", "sim-board")]
-    if boards and not getattr(args, "force", False):
+    if boards and not args.force:
         # recorded frames on a live hand would keep its controllers "fresh" with old data
         print(f"softhand replay: {', '.join(boards)} running on hand {cfg.hand.id}: replay needs a hand "
               "without a board (use another --hand-id, or --force)", file=sys.stderr)

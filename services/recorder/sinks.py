@@ -35,10 +35,10 @@ class Sinks:
         self.name = f"softhand {hand_id} {time.strftime('%Y-%m-%d %H:%M:%S')}"
         self.flush_s, self.file_flush_s = flush_s, file_flush_s
         self.file_footer = file_footer  # False: no chunk manifest in memory (flat RSS), file without footer
-        self.path = getattr(args, "record", None)
-        self.spawn = bool(getattr(args, "spawn", False))
-        self.url = getattr(args, "connect", None)
-        self.serve_web = bool(getattr(args, "serve_web", False))
+        self.path = args.record
+        self.spawn = bool(args.spawn)
+        self.url = args.connect
+        self.serve_web = bool(args.serve_web)
         self.web_proc: subprocess.Popen | None = None
         self.web_url = ""
         if not self.path and not self.spawn and not self.url and not self.serve_web:

@@ -342,14 +342,14 @@ def main(args) -> int:
     from softhand.cli import hand_config
 
     cfg = hand_config(args)
-    seed = getattr(args, "seed", None)
+    seed = args.seed
     seed = cfg.sim.seed if seed is None else int(seed)
-    scene_file = getattr(args, "scene", None) or cfg.resolve(cfg.sim.scene)
-    profile = getattr(args, "sim_profile", None) or DEFAULT_PROFILE
+    scene_file = args.scene or cfg.resolve(cfg.sim.scene)
+    profile = args.sim_profile or DEFAULT_PROFILE
     scene = load_scene(scene_file, profile)  # ConfigError: the CLI prints it and exits 2
     link = sim_pty_link(cfg.hand.id, args.endpoint)
-    kind = getattr(args, "board", None) or "python"
-    node = Node("sim-board", cfg.hand.id, args.endpoint, getattr(args, "zenoh_config", None))
+    kind = args.board
+    node = Node("sim-board", cfg.hand.id, args.endpoint, args.zenoh_config)
     board = None
     try:
         if kind == "firmware":  # the real firmware in simavr, the same physics on its pins

@@ -17,6 +17,7 @@ from softhand import paths
 from softhand.bus import (
     StopFlag,
     TypedPublisher,
+    default_endpoint,
     free_port,
     live_services,
     open_session,
@@ -25,6 +26,7 @@ from softhand.bus import (
     wait_for_services,
 )
 from softhand.config import HandConfig
+from softhand.experiment_config import ExperimentConfig
 from softhand.hand import Hand, Verdict
 from softhand.registry import HAND_SERVICES  # the services every experiment on a hand needs
 from softhand.topics import TOPICS, Topic
@@ -54,18 +56,18 @@ class Supervisor:
     Active commands carry a lease, renewed every RENEW_S by a thread of this process: if the
     supervisor dies mid-grasp (SIGKILL included), every finger it drove vents within LEASE_S."""
 
-    def __init__(self, args, name: str, out: Path | str | None = None, log_path: Path | str | None = None,
+    def __init__(self, args: ExperimentConfig, name: str, out: Path | str | None = None, log_path: Path | str | None = None,
                  connect_timeout_s: float = 5.0):
         from softhand.cli import hand_config
 
-        self.args = args
+        self.args = args  # the experiment's typed config
         self.name = name
         self.source = f"supervisor:{name}"
         self.stop = _Stop(install=True)
         self.out = Path(out).resolve() if out else None
-        self.duration_scale = float(getattr(args, "duration_scale", 1.0) or 1.0)
-        self.rng = np.random.default_rng(getattr(args, "seed", None))
-        self.profile: str | None = getattr(args, "gains", None)
+        self.duration_scale = float(args.duration_scale)
+        self.rng = np.random.default_rng(args.seed)
+        self.profile: str | None = args.gains
         self.stack = None
         self._stack_log = None
         self._lock = threading.Lock()
@@ -84,17 +86,17 @@ class Supervisor:
         self.session = None
         self.hand: Hand | None = None
         self.cfg: HandConfig = hand_config(args)
-        self.sim_requested = bool(getattr(args, "sim", False))
+        self.sim_requested = bool(args.sim)
         self.sim_profile_seen: str | None = None
         try:
             if self.sim_requested:
                 self._start_sim(log_path)
             else:
-                self.endpoint = args.endpoint
+                self.endpoint = args.endpoint or default_endpoint()
             self.hand_id = self.cfg.hand.id
             self.keys = C.Keys(self.hand_id)
             try:
-                self.session = open_session(self.endpoint, "client", getattr(args, "zenoh_config", None),
+                self.session = open_session(self.endpoint, "client", args.zenoh_config,
                                             wait_s=connect_timeout_s)
             except ConnectionError as e:
                 raise MissingServices(["router", *HAND_SERVICES], self.endpoint, self.hand_id,
@@ -113,7 +115,7 @@ class Supervisor:
         from softhand.launcher import Stack
 
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        cal = getattr(self.args, "calibration_dir", None)
+        cal = self.args.calibration_dir
         if cal:
             cal_dir = Path(cal).resolve()
         else:
@@ -128,11 +130,10 @@ class Supervisor:
         self.stack_log_path = Path(log_path)
         say(f"[{self.name}] starting a private simulated hand on {self.endpoint} "
             f"(calibration in {cal_dir}; service logs in {log_path})")
-        self.stack = Stack(self.endpoint, hand_file=getattr(self.args, "hand", None), hand_id=self.cfg.hand.id,
+        self.stack = Stack(self.endpoint, hand_file=self.args.hand, hand_id=self.cfg.hand.id,
                            sim=True, calibration_dir=str(cal_dir), out=self._stack_log,
-                           zenoh_config=getattr(self.args, "zenoh_config", None),
-                           sim_profile=getattr(self.args, "sim_profile", None),
-                           board=getattr(self.args, "board", None) or "python", extra_args=service_args(self.args))
+                           zenoh_config=self.args.zenoh_config, sim_profile=self.args.sim_profile,
+                           board=self.args.board, extra_args=service_args(self.args))
         self.stack.start(timeout_s=40.0)
 
     # ------------------------------------------------------------ subscriptions
@@ -158,7 +159,7 @@ class Supervisor:
         deadline = time.monotonic() + timeout_s
         while self.sim_profile_seen is None and time.monotonic() < deadline:
             time.sleep(0.05)
-        return self.sim_profile_seen or getattr(self.args, "sim_profile", None)
+        return self.sim_profile_seen or self.args.sim_profile
 
     def _bad(self, _key: str, _err: Exception) -> None:
         with self._lock:
@@ -411,7 +412,7 @@ class Supervisor:
 
     def prompt(self, text: str) -> str:
         """Ask the operator (real hand). With --yes, or on the sim, print and go on."""
-        if self.is_sim or getattr(self.args, "yes", False):
+        if self.is_sim or self.args.yes:
             say(f"[{self.name}] {text} (skipped: {'sim' if self.is_sim else '--yes'})")
             return ""
         try:

@@ -14,36 +14,36 @@ Budget: under 3 minutes on 2 cores.
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
+
+from softhand.experiment_config import DemoConfig
 
 from . import tables as T
 from .experiments import all as all_exp
 from .reproduction import write_reproduction
 
-DEMO_FORCES = "3,2,1"
-DEMO_OBJECTS = "plastic-cup,paper-cup,eggshell"
+DEMO_FORCES_N = (3.0, 2.0, 1.0)
+DEMO_OBJECTS = ("plastic-cup", "paper-cup", "eggshell")
+DEMO_DISTANCES_MM = (35.0, 45.0, 55.0)
 
 
-def _own_profile(args) -> str:
+def _own_profile(args: DemoConfig) -> str:
     from softhand.cli import hand_config
 
     return hand_config(args).control.profile
 
 
-def plan(args) -> list[tuple[str, dict]]:
-    """The short sizes of every experiment (knobs: the experiments' own CLI options)."""
+def plan(args: DemoConfig) -> list[tuple[str, dict]]:
+    """The short sizes of every experiment (knobs: the experiments' own config options)."""
     return [
         ("calibration", {"reps": 4, "duration_scale": 0.2}),
-        ("estimation-accuracy", {"distances": getattr(args, "demo_distances", None) or "35,45,55",
-                                 "duration_scale": 0.2}),
+        ("estimation-accuracy", {"distances": args.distances or DEMO_DISTANCES_MM, "duration_scale": 0.2}),
         ("step-response", {"reps": 1, "duration_scale": 0.05, "gains": _own_profile(args)}),
         ("contact-switch", {"duration_scale": 0.2}),
-        ("safe-grasp", {"objects": getattr(args, "objects", None) or DEMO_OBJECTS,
-                        "forces": getattr(args, "forces", None) or DEMO_FORCES,
-                        "trials": getattr(args, "trials", None) or 2, "duration_scale": 0.3,
-                        "baseline": "fixed", "baseline_trials": 1}),
+        ("safe-grasp", {"objects": args.objects or DEMO_OBJECTS, "forces": args.forces or DEMO_FORCES_N,
+                        "trials": args.trials or 2, "duration_scale": 0.3, "baseline": "fixed",
+                        "baseline_trials": 1}),
         ("hardness", {"duration_scale": 0.5}),
     ]
 
@@ -84,11 +84,11 @@ def _print_summary(root: Path, done: dict, wall_s: float) -> None:
     say("=" * 78)
 
 
-def demo(args) -> int:
-    args = argparse.Namespace(**{**vars(args), "sim": True})
+def demo(args: DemoConfig) -> int:
+    args = args.replace(sim=True)
     root = all_exp.root_dir(args, "demo")
     t0 = time.monotonic()
-    lanes = getattr(args, "lanes", None) or 2
+    lanes = args.lanes or 2
     if lanes == 2:  # step response and contact switch on a second simulated hand, beside the rest
         done = all_exp.run_lanes(args, root, plan(args), "demo")
     else:

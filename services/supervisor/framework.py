@@ -1,6 +1,6 @@
 """The experiment framework: one Supervisor talks to a hand, one Results folder per run.
 
-    def run(sup, results, args):
+    def run(sup, results, cfg):
         sup.place("spray-can", distance_mm=10)
         with sup.capture() as cap:
             sup.command(3, "force", target_n=2.0)
@@ -8,12 +8,12 @@
         st = cap.arrays("state", finger=3)          # {"t_s": ..., "force_contact_n": ...}
         results.metrics["mean_n"] = float(st["force_contact_n"].mean())
 
-    run_experiment(args, "my-experiment", run)
+    run_experiment(MyExperimentConfig(sim=True), "my-experiment", run)
 
 `Supervisor` (a context manager) either starts a private simulated hand
-(`args.sim`: router, sim-board, board-io, force-estimator and three
+(`cfg.sim`: router, sim-board, board-io, force-estimator and three
 finger-controllers as their own processes on a free loopback port) or connects
-to `args.endpoint`. It caches the latest state/control/duty/sensors/truth
+to `cfg.endpoint`. It caches the latest state/control/duty/sensors/truth
 messages, records them into `Capture`s, publishes finger commands and sim
 scenes/actions, and prompts the operator on a real hand.
 
@@ -38,9 +38,10 @@ import traceback
 from collections.abc import Callable, Iterable
 
 from softhand.config import HandConfig
+from softhand.experiment_config import ExperimentConfig
 from softhand.registry import HAND_SERVICES  # the services every experiment on a hand needs
 
-from .arguments import fingers_arg, floats_arg, profiles_to_run
+from .arguments import profiles_to_run
 from .capture import Capture
 from .client import LEASE_S, RENEW_S, Supervisor
 from .errors import Interrupted, MissingServices
@@ -48,34 +49,34 @@ from .recorder_process import RecorderProcess
 from .results import _CHECKPOINT, Progress, Results, say
 
 __all__ = ["LEASE_S", "RENEW_S", "Capture", "Interrupted", "MissingServices", "Progress", "RecorderProcess",
-           "Results", "Supervisor", "fingers_arg", "floats_arg", "profiles_to_run", "run_experiment", "say"]
+           "Results", "Supervisor", "profiles_to_run", "run_experiment", "say"]
 
 
-def _config_only(args) -> HandConfig:
+def _config_only(cfg: ExperimentConfig) -> HandConfig:
     from softhand.cli import hand_config
 
-    return hand_config(args)
+    return hand_config(cfg)
 
 
-def run_experiment(args, name: str, fn: Callable, needs: Iterable[str] | None = None, hand: bool = True,
-                   record: bool = True, raise_errors: bool = False) -> Results:
-    """Run `fn(sup, results, args)` as one experiment; returns the Results (`.rc` is the exit code).
+def run_experiment(cfg: ExperimentConfig, name: str, fn: Callable, needs: Iterable[str] | None = None,
+                   hand: bool = True, record: bool = True, raise_errors: bool = False) -> Results:
+    """Run `fn(sup, results, cfg)` as one experiment; returns the Results (`.rc` is the exit code).
 
-    hand=False runs `fn(None, results, args)` with no bus at all (offline refits).
+    cfg: the experiment's typed config (softhand.experiment_config); results.json's `args`.
+    hand=False runs `fn(None, results, cfg)` with no bus at all (offline refits).
     needs: services to check (default: board-io, force-estimator, the three controllers,
     and the sim-board on --sim). On Ctrl-C / exceptions: vent, partial results, rc != 0.
     """
-    cfg = _config_only(args)
-    results = Results(getattr(args, "out", None), name, args, cfg)
+    results = Results(cfg.out, name, cfg, _config_only(cfg))
     say(f"[{name}] results in {results.out}")
     sup = None
     rec = None
     _CHECKPOINT.append(results.checkpoint)
     try:
         if not hand:
-            fn(None, results, args)
+            fn(None, results, cfg)
         else:
-            sup = Supervisor(args, name, out=results.out)
+            sup = Supervisor(cfg, name, out=results.out)
             results.cfg = sup.cfg
             results.metrics.setdefault("hand", {"id": sup.hand_id, "sim": sup.is_sim, "endpoint": sup.endpoint})
             need = list(needs) if needs is not None else list(HAND_SERVICES) + (["sim-board"] if sup.sim_requested else [])
@@ -94,7 +95,7 @@ def run_experiment(args, name: str, fn: Callable, needs: Iterable[str] | None = 
                     say(f"[{name}] warning: services/recorder/main.py does not exist yet; no recording.rrd")
             if sup.is_sim:
                 results.metrics["sim_profile"] = sup.sim_profile()
-            fn(sup, results, args)
+            fn(sup, results, cfg)
             sup.check()
         results.write(complete=True)
         say(f"[{name}] done: {results.out / 'results.json'}")

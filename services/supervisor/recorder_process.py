@@ -34,9 +34,9 @@ class RecorderProcess:
         a = self.sup.args
         argv = [sys.executable, "-m", "softhand", "--log", "WARNING", "run", "recorder", "--record", str(self.path),
                 "--endpoint", self.sup.endpoint, "--hand-id", self.sup.hand_id]
-        if getattr(a, "hand", None):
+        if a.hand:
             argv += ["--hand", str(a.hand)]
-        if getattr(a, "zenoh_config", None):
+        if a.zenoh_config:
             argv += ["--zenoh-config", a.zenoh_config]
         from softhand.cli import viewer_args
 

@@ -17,6 +17,7 @@ from softhand.bus import (
     StopFlag,
 )
 from softhand.config import HandConfig
+from softhand.experiment_config import ExperimentConfig
 
 from .errors import Interrupted
 
@@ -128,13 +129,13 @@ def say(text: str) -> None:
 class Results:
     """One experiment's folder: results.json, report.md, PNG plots, CSV data, recording.rrd."""
 
-    def __init__(self, out_dir, name: str, args=None, cfg: HandConfig | None = None):
+    def __init__(self, out_dir, name: str, args: ExperimentConfig | None = None, cfg: HandConfig | None = None):
         self.name = name
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
         self.out = Path(out_dir) if out_dir else paths.results_dir() / f"{name}-{stamp}"
         self.out.mkdir(parents=True, exist_ok=True)
         self.out = self.out.resolve()
-        self.args = args
+        self.args = args  # the experiment's typed config: results.json `args`
         self.cfg = cfg
         self.metrics: dict = {}
         self.started = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
@@ -153,17 +154,16 @@ class Results:
 
     @property
     def seed(self):
-        return getattr(self.args, "seed", None)
+        return None if self.args is None else self.args.seed
 
     def write(self, complete: bool = True) -> Path:
         self.complete = complete
         self.finished = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
-        args = {k: v for k, v in vars(self.args).items() if not k.startswith("_")} if self.args is not None else {}
         doc = {
             "experiment": self.name,
             "complete": bool(complete),
             "seed": self.seed,
-            "args": _jsonable(args),
+            "args": _jsonable(self.args) if self.args is not None else {},
             "config": _jsonable(self.cfg) if self.cfg is not None else None,
             "hand_ran": _jsonable(self.hand_ran),
             "metrics": _jsonable(self.metrics),

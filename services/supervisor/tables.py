@@ -14,13 +14,15 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from softhand.experiment_config import PAPER_FORCES_N as PAPER_FORCES  # noqa: F401 (re-exported)
+from softhand.experiment_config import PAPER_OBJECTS as PAPER_OBJECTS
+from softhand.experiment_config import PAPER_TRIALS as PAPER_TRIALS
+from softhand.experiment_config import RIGID_SLOPE_N_PER_DEG
 from softhand.metrics import versus_range, wilson_ci95_pct
 
 # ------------------------------------------------------------------ paper values
 
-PAPER_FORCES = (4.0, 3.0, 2.0, 1.5, 1.0, 0.5)
-PAPER_OBJECTS = ("plastic-cup", "paper-cup", "eggshell")
-PAPER_TRIALS = 10
+# PAPER_FORCES, PAPER_OBJECTS, PAPER_TRIALS: the safe-grasp config's defaults (softhand.experiment_config)
 #: Table I of the paper: set-point of finger 3 (N) -> (dropped %, deformed %)
 PAPER_TABLE_I = {
     "plastic-cup": {4.0: (0, 100), 3.0: (0, 100), 2.0: (0, 90), 1.5: (0, 40), 1.0: (0, 10), 0.5: (60, 0)},
@@ -395,8 +397,7 @@ def baseline_markdown(matched_rows: Sequence[dict], fixed_rows: Sequence[dict], 
 
 # ------------------------------------------------------------------ hardness
 
-#: default decision threshold: post-contact stiffness of force against bend (N per degree)
-RIGID_SLOPE_N_PER_DEG = 0.5
+# RIGID_SLOPE_N_PER_DEG (N per degree of post-contact stiffness): the hardness config's default threshold
 #: the post-contact part must raise the force by at least this much to be judged
 MIN_FORCE_RISE_N = 0.3
 

@@ -15,103 +15,76 @@ import sys
 
 from . import __version__
 from .bus import default_endpoint, setup_logging
-from .config import DEFAULT_SIM_PROFILE, SIM_PROFILES, ConfigError, HandConfig, load_hand
-from .registry import EXPERIMENTS, REALTIME_SERVICES, SERVICES
+from .config import ConfigError, HandConfig, load_hand
+from .experiment_config import (
+    BOARDS,
+    FIRMWARE_SIM_HAND,
+    LOG_LEVELS,
+    BusOptions,
+    CalibrationConfig,
+    DemoConfig,
+    ExperimentConfig,
+    SimOptions,
+    ViewerOptions,
+)
+from .options import add_options, options_of
+from .registry import REALTIME_SERVICES, SERVICES
 from .security import CredentialsError
 
-LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
-BOARDS = ("python", "firmware")  # sim-board's board layer: Python protocol emulation, or the firmware in simavr
-FIRMWARE_SIM_HAND = "fcb-sim.toml"  # the default hand of --board firmware: fcb.toml on the firmware's pty
+__all__ = ["BOARDS", "FIRMWARE_SIM_HAND", "LOG_LEVELS", "build_parser", "hand_config", "main", "service_args",
+           "viewer_args", "with_defaults"]
 
 
 def hand_config(args) -> HandConfig:
     """The hand config with the command line's overrides applied."""
     cfg = load_hand(args.hand)
-    if getattr(args, "hand_id", None):
+    if args.hand_id:
         cfg.hand.id = args.hand_id
-    if getattr(args, "calibration_dir", None):
+    if args.calibration_dir:
         cfg.estimator.calibration_dir = os.path.abspath(args.calibration_dir)
-    if getattr(args, "sensor_hz", None):
+    if args.sensor_hz:
         cfg.rates.sensor_hz = int(args.sensor_hz)
-    if getattr(args, "control_hz", None):
+    if args.control_hz:
         cfg.rates.control_hz = float(args.control_hz)
     return cfg
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("bus and hand")
-    g.add_argument("--endpoint", default=argparse.SUPPRESS, metavar="tcp/HOST:PORT",
-                   help="router endpoint (default: $SOFTHAND_ENDPOINT or tcp/127.0.0.1:7447)")
-    g.add_argument("--hand", default=argparse.SUPPRESS, metavar="FILE",
-                   help="hand config TOML (default: $SOFTHAND_HAND or the bundled hands/sim.toml)")
-    g.add_argument("--hand-id", default=argparse.SUPPRESS, metavar="ID",
-                   help="override the hand id, the key prefix softhand/<ID> (default: the file's [hand] id)")
-    g.add_argument("--zenoh-config", default=argparse.SUPPRESS, metavar="FILE",
-                   help="Zenoh JSON5 config (default: the bundled zenoh/ config for the role)")
-    g.add_argument("--calibration-dir", default=argparse.SUPPRESS, metavar="DIR",
-                   help="where internal-force models live (default: the hand file's estimator.calibration_dir,"
-                        " under the data folder $SOFTHAND_DATA)")
-    g.add_argument("--sensor-hz", type=int, default=argparse.SUPPRESS, metavar="HZ",
-                   help="sensor frame rate in Hz, passed to every service started (default: the hand's rates.sensor_hz)")
-    g.add_argument("--control-hz", type=float, default=argparse.SUPPRESS, metavar="HZ",
-                   help="controller deadline-loop rate in Hz, passed to every service started"
-                        " (default: the hand's rates.control_hz)")
-    g.add_argument("--log", default=argparse.SUPPRESS, type=str.upper, choices=LOG_LEVELS, metavar="LEVEL",
-                   help="log level DEBUG|INFO|WARNING|ERROR, passed to every service started; DEBUG also shows"
-                        " tracebacks (default: $SOFTHAND_LOG or INFO)")
-    g.add_argument("--insecure", action="store_true", default=argparse.SUPPRESS,
-                   help="plain TCP, no authentication, no access control (development only; env SOFTHAND_INSECURE=1)")
+    add_options(p.add_argument_group("bus and hand"), BusOptions, suppress=True)
 
 
 def _sim_profile(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--sim-profile", choices=SIM_PROFILES, default=DEFAULT_SIM_PROFILE,
-                   help="simulated plant: realistic (default: every nuisance at datasheet size), "
-                        "ideal (the exact first model, for unit tests), harsh (every nuisance doubled)")
-
-
-def _experiment_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=int, default=1, help="random seed of the run and the simulated hand (default: 1)")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="results folder (default: <data>/results/<name>-<time>; ./results in a source checkout)")
-    p.add_argument("--duration-scale", type=float, default=1.0, metavar="X",
-                   help="multiply every hold and ramp time by X, e.g. 0.1 for a quick check (default: 1.0)")
-    p.add_argument("--sim", action="store_true", help="start a private simulated hand for this run")
-    _board_arg(p)
-    _viewer_args(p)
-    p.add_argument("--gains", default=None, metavar="PROFILE",
-                   help="gain profile, e.g. paper (default: the hand's control.profile)")
-    _sim_profile(p)
-    p.add_argument("--finger", type=int, default=3, choices=(1, 2, 3),
-                   help="finger used by single-finger experiments (default: 3)")
-    p.add_argument("--yes", action="store_true", help="do not prompt the operator (real hand)")
+    add_options(p, SimOptions, only=("sim_profile",))
 
 
 def _viewer_args(p: argparse.ArgumentParser) -> None:
-    """Live viewing (the recorder's extra outputs; a file recording, where there is one, continues beside them)."""
-    g = p.add_argument_group("live viewing (Rerun)")
-    g.add_argument("--viewer", "--spawn", dest="spawn", action="store_true",
-                   help="spawn a Rerun viewer and stream to it (port $SOFTHAND_RERUN_PORT, default 9876)")
-    g.add_argument("--connect", default=None, metavar="URL",
-                   help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy (default: none)")
-    g.add_argument("--serve-web", action="store_true",
-                   help="serve Rerun's web viewer on http://127.0.0.1:$SOFTHAND_WEB_PORT (default 9090), for a PC"
-                        " without a display (open it through ssh -L 9090:127.0.0.1:9090)")
+    add_options(p.add_argument_group("live viewing (Rerun)"), ViewerOptions)
+
+
+def _board_arg(p: argparse.ArgumentParser) -> None:
+    add_options(p, SimOptions, only=("board",))
+
+
+def _config_args(p: argparse.ArgumentParser, cls: type[ExperimentConfig], skip: tuple[str, ...] = ()) -> None:
+    """The options of one experiment's config: its own first, then the run's, then live viewing."""
+    shared = {f.name for f, _ in options_of(ExperimentConfig)}
+    bus = {f.name for f, _ in options_of(BusOptions)}
+    viewer = {f.name for f, _ in options_of(ViewerOptions)}
+    own = [f.name for f, _ in options_of(cls) if f.name not in shared and f.name not in skip]
+    if own:
+        add_options(p.add_argument_group(f"{cls.name or 'demo'} options"), cls, only=own)
+    add_options(p.add_argument_group("run"), cls, skip=(*bus, *viewer, *own, *skip))
+    _viewer_args(p)
 
 
 def viewer_args(args) -> list[str]:
     """The live-viewing options of `args` as recorder arguments."""
-    out = ["--viewer"] if getattr(args, "spawn", False) else []
-    if getattr(args, "connect", None):
+    out = ["--viewer"] if args.spawn else []
+    if args.connect:
         out += ["--connect", args.connect]
-    if getattr(args, "serve_web", False):
+    if args.serve_web:
         out += ["--serve-web"]
     return out
-
-
-def _board_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--board", choices=BOARDS, default="python",
-                   help="simulated board: python (sim-board's protocol emulation) or firmware (the FCB firmware "
-                        f"in simavr; default hand deploy/hands/{FIRMWARE_SIM_HAND})")
 
 
 class _Help(argparse.RawDescriptionHelpFormatter):
@@ -213,49 +186,22 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("release", help="vent every finger (idle)")
     _common(p)
 
-    p = sub.add_parser("calibrate", help="fit the internal-force model of each finger (free space)")
+    p = sub.add_parser("calibrate", help=CalibrationConfig.help)
     _common(p)
-    _experiment_args(p)
-    p.add_argument("--fingers", default="1,2,3", metavar="LIST", help="fingers to calibrate, comma list (default: 1,2,3)")
-    p.add_argument("--reps", type=int, default=35, metavar="N", help="free-space pressure ramps per finger (default: 35)")
-    p.add_argument("--pressure-kpa", type=float, default=60.0, metavar="KPA",
-                   help="peak chamber pressure of each ramp in kPa (default: 60)")
-    p.add_argument("--from-data", default=None, help="refit offline from a CSV of finger,bend_deg,force_measured_n")
+    _config_args(p, CalibrationConfig)
 
-    p = sub.add_parser("experiment", help="run one of the paper's experiments")
+    p = sub.add_parser("experiment", help="run one of the paper's experiments (`experiment NAME --help`: its options)")
     _common(p)
-    p.add_argument("name", choices=EXPERIMENTS, help="the experiment (docs/experiments.md)")
-    _experiment_args(p)
-    p.add_argument("--fingers", default="1,2,3", help="calibration: fingers")
-    p.add_argument("--reps", type=int, default=None, help="calibration: ramps; step-response: repetitions")
-    p.add_argument("--parallel-profiles", action="store_true",
-                   help="step-response: run the two gain profiles at once, the second on another finger "
-                        "(halves the wall time; `experiment all --sim` does this)")
-    p.add_argument("--lanes", type=int, default=None,
-                   help="all --sim: simulated hands running experiments side by side (default 2; 1 = one hand)")
-    p.add_argument("--pressure-kpa", type=float, default=60.0, metavar="KPA", help="calibration: peak pressure in kPa")
-    p.add_argument("--distances", default=None, help="estimation-accuracy: mm, comma list")
-    p.add_argument("--reference-n", type=float, default=2.0, metavar="N", help="estimation-accuracy: scale reading in N")
-    p.add_argument("--objects", default=None, help="safe-grasp: comma list")
-    p.add_argument("--forces", default=None, help="safe-grasp: set-points of finger 3 in N, comma list")
-    p.add_argument("--trials", type=int, default=None, help="safe-grasp: trials per set-point")
-    p.add_argument("--baseline", choices=("none", "matched", "fixed", "both"), default=None,
-                   help="safe-grasp: fixed-duty baselines without force control (default both)")
-    p.add_argument("--baseline-duty", type=float, default=None, metavar="PCT",
-                   help="safe-grasp: the one fixed duty in %% for all objects (default: the 2 N set-point's duty)")
-    p.add_argument("--baseline-trials", type=int, default=None, help="safe-grasp: trials of the fixed baseline")
-    p.add_argument("--matched-trials", type=int, default=None, help="safe-grasp: trials of the duty-matched baseline")
-    p.add_argument("--shake-s", type=float, default=None, metavar="S", help="safe-grasp: shake duration in s")
+    exps = p.add_subparsers(dest="name", required=True, metavar="NAME",
+                            help=", ".join(ExperimentConfig.REGISTRY) + " (docs/experiments.md)")
+    for name, cls in ExperimentConfig.REGISTRY.items():
+        e = exps.add_parser(name, help=cls.help, description=f"{name}: {cls.help}", formatter_class=_Help)
+        _common(e)
+        _config_args(e, cls)
 
     p = sub.add_parser("demo", help="start the simulated hand and run a short version of every experiment")
     _common(p)
-    p.add_argument("--out", default=None, metavar="DIR", help="results folder (default: <data>/results/demo-<time>)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default: 1)")
-    p.add_argument("--lanes", type=int, choices=(1, 2), default=2,
-                   help="simulated hands side by side (2: step response and contact switch on a second hand)")
-    _sim_profile(p)
-    _board_arg(p)
-    _viewer_args(p)
+    _config_args(p, DemoConfig, skip=("duration_scale", "sim", "reps", "finger", "gains", "yes"))
 
     p = sub.add_parser("replay", help="publish recorded board/sensors frames with their timing")
     _common(p)
@@ -303,12 +249,8 @@ def with_defaults(args) -> argparse.Namespace:
     d.setdefault("endpoint", default_endpoint())
     d.setdefault("hand", os.environ.get("SOFTHAND_HAND"))
     d.setdefault("hand_id", os.environ.get("SOFTHAND_HAND_ID"))
-    d.setdefault("zenoh_config", None)
-    d.setdefault("calibration_dir", None)
-    d.setdefault("sensor_hz", None)
-    d.setdefault("control_hz", None)
-    d.setdefault("log", None)
-    d.setdefault("insecure", False)
+    for f, _ in options_of(BusOptions):
+        d.setdefault(f.name, f.default)
     if d.get("board") == "firmware" and not d["hand"]:
         from .config import DEPLOY_DIR
 
@@ -357,11 +299,11 @@ def check_endpoint(endpoint: str) -> str:
 def service_args(args) -> list[str]:
     """The command line's --log/--sensor-hz/--control-hz, for every service a command starts."""
     out = []
-    if getattr(args, "log", None):
+    if args.log:
         out += ["--log", str(args.log)]
-    if getattr(args, "sensor_hz", None):
+    if args.sensor_hz:
         out += ["--sensor-hz", str(int(args.sensor_hz))]
-    if getattr(args, "control_hz", None):
+    if args.control_hz:
         out += ["--control-hz", repr(float(args.control_hz))]
     return out
 

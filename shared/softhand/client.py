@@ -31,7 +31,7 @@ def _hand_cfg(args):
 
 def _connect(args, cfg, source: str = "cli") -> Hand | None:
     try:
-        return Hand(args.endpoint, cfg.hand.id, zenoh_config=getattr(args, "zenoh_config", None),
+        return Hand(args.endpoint, cfg.hand.id, zenoh_config=args.zenoh_config,
                     connect_timeout_s=2.0, source=source)
     except HandError as e:
         _err(str(e))
@@ -51,7 +51,7 @@ def status(args) -> int:
     """Print the hand's health; `--json` always prints JSON, `--check` exits 1 unless the hand is whole."""
     cfg = _hand_cfg(args)
     try:
-        hand = Hand(args.endpoint, cfg.hand.id, zenoh_config=getattr(args, "zenoh_config", None),
+        hand = Hand(args.endpoint, cfg.hand.id, zenoh_config=args.zenoh_config,
                     connect_timeout_s=2.0)
     except HandError as e:
         if args.json:
@@ -66,13 +66,13 @@ def status(args) -> int:
         r = hand.status(args.timeout)
     missing = r.missing(cfg.hand.n_fingers)
     ok = not missing and r.link_up
-    rc = 1 if getattr(args, "check", False) and not ok else 0
+    rc = 1 if args.check and not ok else 0
     if args.json:
         out = {"endpoint": args.endpoint, "hand": cfg.hand.id, **r.to_dict(), "missing": missing, "ok": ok}
         print(json.dumps(out, indent=2, sort_keys=True))
         return rc
     _print_status(args, cfg, r)
-    if getattr(args, "check", False):
+    if args.check:
         if ok:
             print("check: ok (board-io, force-estimator, every finger-controller alive; board link up)")
         else:
@@ -215,13 +215,13 @@ def cmd(args) -> int:
 
 def grasp(args) -> int:
     f = args.force
-    if getattr(args, "no_lease", False):
+    if args.no_lease:
         cmds = {i: FingerCmd(args.mode, target_n=(f if i == 3 else f / 2.0), source="cli grasp") for i in FINGERS}
         return _send(args, cmds)
     seq = time.time_ns() // 1000  # above any earlier `softhand grasp` (the controllers keep the last per source)
     cmds = {i: FingerCmd(args.mode, target_n=(f if i == 3 else f / 2.0), source="cli grasp", seq=seq,
                          issued_ns=time.time_ns(), lease_s=GRASP_LEASE_S) for i in FINGERS}
-    return _send(args, cmds, hold_s=float(getattr(args, "hold_s", 0.0) or 0.0))
+    return _send(args, cmds, hold_s=float(args.hold_s))
 
 
 def release(args) -> int:

@@ -139,7 +139,7 @@ def _bus(args, cfg) -> tuple[list[Check], bool]:
     from .hand import Hand, HandError
 
     try:
-        hand = Hand(args.endpoint, cfg.hand.id, zenoh_config=getattr(args, "zenoh_config", None),
+        hand = Hand(args.endpoint, cfg.hand.id, zenoh_config=args.zenoh_config,
                     connect_timeout_s=args.timeout)
     except HandError as e:
         return [Check("zenoh link", "FAIL", str(e), "start the hand: softhand up (or systemctl start softhand.target)")

@@ -341,14 +341,14 @@ def main(args) -> int:
         log.info("secure bus: mTLS identities and access control from %s", d)
     if cfg.hand.kind == "sim" and not args.sim:
         log.info("hand %s is a simulated hand: starting sim-board too (use --sim to say so)", cfg.hand.id)
-    sim = args.sim or cfg.hand.kind == "sim" or getattr(args, "board", "python") == "firmware"  # a simulated board
+    sim = args.sim or cfg.hand.kind == "sim" or args.board == "firmware"  # a simulated board
     services = args.services.split(",") if args.services else None
     stop = StopFlag()
     stack = Stack(args.endpoint, hand_file=args.hand, hand_id=cfg.hand.id, sim=sim, record=args.record,
                   services=services, router=not args.no_router, calibration_dir=args.calibration_dir,
-                  zenoh_config=args.zenoh_config, board=getattr(args, "board", "python"),
-                  sim_profile=getattr(args, "sim_profile", None), extra_args=service_args(args),
-                  router_config=getattr(args, "router_config", None), recorder_args=viewer_args(args))
+                  zenoh_config=args.zenoh_config, board=args.board,
+                  sim_profile=args.sim_profile, extra_args=service_args(args),
+                  router_config=args.router_config, recorder_args=viewer_args(args))
     try:
         stack.start()
         stack._say("launcher", f"up: {', '.join(stack.names())} on {args.endpoint} (Ctrl-C stops and vents)")

@@ -52,6 +52,20 @@ def _actions(p: argparse.ArgumentParser, skip: set[str]) -> list[str]:
     return lines
 
 
+def _commands(sub: argparse._SubParsersAction, helps: dict, common: set[str], prefix: str) -> list[str]:
+    """One subsection per command, and per subcommand of a command that has them (`experiment NAME`)."""
+    out: list[str] = []
+    for name, p in sub.choices.items():
+        out += [".SS " + _roff(prefix + name), _roff(helps.get(name) or "")]
+        usage = p.format_usage().replace("usage: ", "").strip()
+        out += [".PP", ".nf", _roff(usage), ".fi"]
+        out += _actions(p, common)
+        inner = next((a for a in p._actions if isinstance(a, argparse._SubParsersAction)), None)
+        if inner is not None:
+            out += _commands(inner, {c.dest: c.help for c in inner._choices_actions}, common, f"{prefix}{name} ")
+    return out
+
+
 def manpage(parser: argparse.ArgumentParser) -> str:
     """The whole man page (section 1) in roff."""
     date = _dt.date.today().isoformat()
@@ -64,11 +78,7 @@ def manpage(parser: argparse.ArgumentParser) -> str:
            ".SH OPTIONS", "Accepted by every command, before or after it:"]
     out += _actions(parser, set())
     out.append(".SH COMMANDS")
-    for name, p in sub.choices.items():
-        out += [".SS " + _roff(name), _roff(helps.get(name) or "")]
-        usage = p.format_usage().replace("usage: ", "").strip()
-        out += [".PP", ".nf", _roff(usage), ".fi"]
-        out += _actions(p, common)
+    out += _commands(sub, helps, common, "")
     out += [".SH EXIT STATUS",
             ".TP", "0", "ok",
             ".TP", "1", "failed or rejected (no router, a command rejected or unanswered, status \\-\\-check unhealthy)",

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .contract import FINGERS
+from .experiment_config import PAPER_EXPERIMENTS, ExperimentConfig
 
 
 @dataclass(frozen=True)
@@ -102,24 +103,21 @@ def stop_rank(name: str) -> int:
 
 @dataclass(frozen=True)
 class ExperimentSpec:
-    """An experiment: `softhand experiment <name>` runs module `softhand_services.supervisor.experiments.<module>`."""
+    """An experiment: `softhand experiment <name>` runs module `softhand_services.supervisor.experiments.<module>`
+    with a `config` (softhand.experiment_config, where each experiment registers itself)."""
 
     name: str
     module: str
     help: str
+    config: type[ExperimentConfig]
 
 
-EXPERIMENTS: dict[str, ExperimentSpec] = {e.name: e for e in (
-    ExperimentSpec("calibration", "calibration", "fit the internal-force model of each finger (free space)"),
-    ExperimentSpec("estimation-accuracy", "estimation_accuracy", "estimated vs scale force at several distances"),
-    ExperimentSpec("step-response", "step_response", "force steps under PI control, two gain profiles"),
-    ExperimentSpec("contact-switch", "contact_switch", "approach, contact and the switch to force control"),
-    ExperimentSpec("safe-grasp", "safe_grasp", "Table I: grasp, lift and shake fragile objects"),
-    ExperimentSpec("hardness", "hardness", "tell a hard from a soft object by bend vs force"),
-    ExperimentSpec("all", "all", "every experiment above, then REPRODUCTION.md"),
-)}
-#: what `experiment all` runs, in order (the calibration first: its model is what the others use)
-PAPER_EXPERIMENTS = tuple(n for n in EXPERIMENTS if n != "all")
+# PAPER_EXPERIMENTS (what `experiment all` runs, in order) is declared beside the configs; re-exported here
+__all__ = ["EXPERIMENTS", "HAND_SERVICES", "HAND_STACK", "PAPER_EXPERIMENTS", "REALTIME_SERVICES", "SERVICES",
+           "ExperimentSpec", "ServiceSpec", "StackNode", "experiment_module", "hand_stack", "stop_rank"]
+
+EXPERIMENTS: dict[str, ExperimentSpec] = {n: ExperimentSpec(n, c.module, c.help, c)
+                                          for n, c in ExperimentConfig.REGISTRY.items()}
 
 
 def experiment_module(name: str) -> str:

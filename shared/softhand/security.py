@@ -375,7 +375,7 @@ def write_client_config(role: str, endpoint: str, out: Path, d: Path | None = No
 # ------------------------------------------------------------ commands (softhand keys, softhand bus-config)
 def keys_command(args) -> int:
     d = credentials_dir()
-    hosts = tuple(getattr(args, "host", []) or ())
+    hosts = tuple(args.host)
     if args.action == "rotate":
         rotate_credentials(d, hosts=hosts)
         print(f"new bus CA and identities in {d}; restart running stacks and re-issue bus-config files "

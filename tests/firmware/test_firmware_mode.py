@@ -8,7 +8,6 @@ whole test (it takes ~1 min on a quiet 2-core machine, most of it the experiment
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import signal
@@ -21,6 +20,7 @@ from fcb_sim import missing_tools
 
 from softhand import contract as C
 from softhand.config import DEPLOY_DIR, load_hand
+from softhand.experiment_config import ExperimentConfig
 
 FCB = DEPLOY_DIR / "hands" / "fcb.toml"
 FCB_SIM = DEPLOY_DIR / "hands" / "fcb-sim.toml"
@@ -121,8 +121,8 @@ def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id,
         raise AssertionError(f"no clean window of sensor frames in 3 ({gaps}, {holes}, {len(frames)} frames)")
 
     # -- contact switch to 2.5 N, on the hand's gains
-    base = argparse.Namespace(hand=str(FCB_SIM), hand_id=hand_id, calibration_dir=str(cal), seed=3, yes=True,
-                              log="WARNING", endpoint=endpoint, sim=False)
+    base = ExperimentConfig(hand=str(FCB_SIM), hand_id=hand_id, calibration_dir=str(cal), seed=3, yes=True,
+                            log="WARNING", endpoint=endpoint, sim=False)
     # (the experiment repeats a repetition the controllers vented on a stall; a machine loaded far past its
     # 2 cores can exhaust those retries: one more whole run then, which must succeed)
     for attempt in range(2):

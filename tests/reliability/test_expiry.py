@@ -22,11 +22,9 @@ SERVICES = ["sim-board", "board-io", "force-estimator", "finger-controller"]
 # a supervisor that drives every finger at 30 % duty (leased, as every experiment does), then waits
 SUPERVISOR = """
 import sys, time
-from softhand.cli import _defaults, build_parser
+from softhand.experiment_config import StepResponseConfig
 from softhand_services.supervisor.framework import Supervisor
-args = _defaults(build_parser().parse_args(["experiment", "step-response", "--endpoint", sys.argv[1],
-                                            "--hand-id", sys.argv[2]]))
-sup = Supervisor(args, "lease-test")
+sup = Supervisor(StepResponseConfig(endpoint=sys.argv[1], hand_id=sys.argv[2]), "lease-test")
 for i in (1, 2, 3):
     sup.command(i, "duty", duty_pct=30.0)
 print("commanded", flush=True)

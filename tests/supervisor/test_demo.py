@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import pytest
 
+from softhand.experiment_config import DemoConfig
 from softhand_services.supervisor import demo as demo_mod
 
 
 def _args(tmp_path, hand_id, **kw):
-    d = dict(out=str(tmp_path / "demo"), seed=1, endpoint="tcp/127.0.0.1:7447", hand=None, hand_id=hand_id,
-             zenoh_config=None, calibration_dir=None, sensor_hz=None, control_hz=None, log="WARNING")
-    d.update(kw)
-    return argparse.Namespace(**d)
+    return DemoConfig(**{"out": str(tmp_path / "demo"), "seed": 1, "hand_id": hand_id, "log": "WARNING", **kw})
 
 
 def _check(root, parts):

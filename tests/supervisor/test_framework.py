@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import io
 import json
 import subprocess
@@ -11,16 +11,13 @@ import sys
 import pytest
 
 from softhand.config import load_hand
+from softhand.experiment_config import CalibrationConfig, EstimationAccuracyConfig, ExperimentConfig
 from softhand_services.supervisor import framework as fw
 from softhand_services.supervisor import main as sup_main
 
 
-def _args(**kw):
-    d = dict(seed=7, out=None, duration_scale=1.0, sim=False, gains=None, finger=3, yes=True,
-             endpoint="tcp/127.0.0.1:1", hand=None, hand_id=None, zenoh_config=None, calibration_dir=None,
-             sensor_hz=None, control_hz=None, log=None)
-    d.update(kw)
-    return argparse.Namespace(**d)
+def _args(**kw) -> ExperimentConfig:
+    return ExperimentConfig(**{"seed": 7, "yes": True, "endpoint": "tcp/127.0.0.1:1", **kw})
 
 
 def test_results_writes_every_file(tmp_path):
@@ -35,6 +32,7 @@ def test_results_writes_every_file(tmp_path):
     for k in ("experiment", "complete", "seed", "args", "config", "metrics", "started", "finished", "wall_time_s"):
         assert k in doc, k
     assert doc["experiment"] == "demo-exp" and doc["complete"] is True and doc["seed"] == 7
+    assert doc["args"] == json.loads(json.dumps(dataclasses.asdict(_args())))  # args: the typed config
     assert doc["metrics"]["x"] == 1.5 and doc["metrics"]["arr"][2] is None  # NaN -> null, still valid JSON
     assert doc["config"]["hand"]["id"] == cfg.hand.id
     assert doc["config"]["control"]["profiles"]["paper"]["kp"] == 10.0
@@ -131,13 +129,12 @@ def test_unknown_module_is_reported(capsys):
     assert sup_main.load("nope") is None
 
 
-def test_fingers_and_floats_args():
-    assert fw.fingers_arg("1, 3") == [1, 3]
-    assert fw.fingers_arg(None) == [1, 2, 3]
+def test_list_options_parse_in_code_as_on_the_command_line():
+    assert CalibrationConfig(fingers="1, 3").fingers == (1, 3)
+    assert CalibrationConfig().fingers == (1, 2, 3)
     with pytest.raises(ValueError):
-        fw.fingers_arg("4")
-    assert fw.floats_arg("5,10.5", [1.0]) == [5.0, 10.5]
-    assert fw.floats_arg(None, [1.0]) == [1.0]
+        CalibrationConfig(fingers="4")
+    assert EstimationAccuracyConfig(distances="5,10.5").distances == (5.0, 10.5)
 
 
 def test_results_json_is_checkpointed_after_every_trial(tmp_path):

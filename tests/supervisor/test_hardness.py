@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import uuid
 
 import pytest
 
+from softhand.experiment_config import ExperimentConfig
 from softhand_services.supervisor.experiments import all as all_exp
 from softhand_services.supervisor.experiments import hardness as hd
 
@@ -28,7 +28,7 @@ def hand(tmp_path_factory):
     # the exact first model: its contact-duty band (36-60 %) was derived on it. On the realistic plant the
     # woolly hat's first touch stays below the FSR's actuation (0.2 N over the strip, half the load on it)
     # until well past 40 %, and on some seeds only after the ramp (reported as 0 %): a finding, not a pass
-    base = argparse.Namespace(hand_id="t" + uuid.uuid4().hex[:10], calibration_dir=str(root / "cal"), sim=True,
+    base = ExperimentConfig(hand_id="t" + uuid.uuid4().hex[:10], calibration_dir=str(root / "cal"), sim=True,
                               yes=True, log="WARNING", sim_profile="ideal")
     with all_exp.private_hand(base, root, "test") as extra:
         yield root, base, extra

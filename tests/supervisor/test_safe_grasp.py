@@ -2,20 +2,19 @@
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 
 import pytest
 
+from softhand.experiment_config import ExperimentConfig, SafeGraspConfig
 from softhand_services.supervisor.experiments import all as all_exp
 from softhand_services.supervisor.experiments import safe_grasp as sg
 
 
-def base_args(hand_id: str, cal_dir, **kw) -> argparse.Namespace:
-    d = dict(hand_id=hand_id, calibration_dir=str(cal_dir), seed=3, yes=True, log="WARNING")
-    d.update(kw)
-    return argparse.Namespace(**d)
+def base_args(hand_id: str, cal_dir, **kw) -> ExperimentConfig:
+    return ExperimentConfig(**{"hand_id": hand_id, "calibration_dir": str(cal_dir), "seed": 3, "yes": True,
+                               "log": "WARNING", **kw})
 
 
 @pytest.fixture(scope="module")
@@ -41,12 +40,12 @@ def test_trial_seed_common_random_numbers():
 
 
 def test_options_defaults_are_the_papers():
-    o = sg.options(argparse.Namespace())
+    o = sg.options(SafeGraspConfig())
     assert o["objects"] == ["plastic-cup", "paper-cup", "eggshell"]
     assert o["forces"] == [4.0, 3.0, 2.0, 1.5, 1.0, 0.5]
     assert o["trials"] == 10 and o["baseline"] == "both" and o["baseline_trials"] == 10
     with pytest.raises(ValueError):
-        sg.options(argparse.Namespace(baseline="nope"))
+        sg.options(SafeGraspConfig(baseline="nope"))
 
 
 @pytest.mark.timeout(150)

@@ -18,7 +18,6 @@ short sizes.
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import json
 import os
@@ -29,6 +28,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from softhand import paths
+from softhand.experiment_config import AllConfig, ExperimentConfig, part_config
 from softhand.registry import PAPER_EXPERIMENTS
 
 from ..reproduction import write_reproduction
@@ -40,21 +40,10 @@ ORDER = PAPER_EXPERIMENTS
 # ------------------------------------------------------------------ plumbing
 
 
-def experiment_args(base, name: str, out: Path, **over) -> argparse.Namespace:
-    """A complete `softhand experiment NAME` namespace (every CLI default), with the bus/hand
-    settings of `base` and the overrides."""
-    from softhand.cli import build_parser, with_defaults
-
-    ns = with_defaults(build_parser().parse_args(["experiment", name]))
-    for k in ("endpoint", "hand", "hand_id", "zenoh_config", "calibration_dir", "sensor_hz", "control_hz", "log",
-              "seed", "gains", "yes", "duration_scale", "finger", "sim", "spawn", "connect", "serve_web"):
-        if hasattr(base, k) and getattr(base, k) is not None:
-            setattr(ns, k, getattr(base, k))
-    ns.name = name
-    ns.out = str(out)
-    for k, v in over.items():
-        setattr(ns, k, v)
-    return ns
+def experiment_args(base: ExperimentConfig, name: str, out: Path, **over) -> ExperimentConfig:
+    """`name`'s typed config: the options every experiment shares from `base`, its own defaults, the overrides
+    (None: the part's default; one it does not declare is an error)."""
+    return part_config(name, base, out=str(out), **over)
 
 
 @contextmanager
@@ -69,18 +58,17 @@ def private_hand(base, root: Path, label: str = "all"):
 
     from ..framework import say
 
-    cfg = hand_config(experiment_args(base, "calibration", root))
+    cfg = hand_config(base)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cal = getattr(base, "calibration_dir", None)
+    cal = base.calibration_dir
     cal_dir = Path(cal).resolve() if cal else root / "sim-calibration"
     cal_dir.mkdir(parents=True, exist_ok=True)
     log_path = root / ("services.log" if label in ("all", "demo") else f"services-{label}.log")
     log = open(log_path, "a", buffering=1)
     say(f"[{label}] starting the simulated hand on {endpoint} (service logs in {log_path})")
     t0 = time.monotonic()
-    stack = Stack(endpoint, hand_file=getattr(base, "hand", None), hand_id=cfg.hand.id, sim=True,
-                  calibration_dir=str(cal_dir), out=log, zenoh_config=getattr(base, "zenoh_config", None),
-                  sim_profile=getattr(base, "sim_profile", None), board=getattr(base, "board", None) or "python")
+    stack = Stack(endpoint, hand_file=base.hand, hand_id=cfg.hand.id, sim=True, calibration_dir=str(cal_dir),
+                  out=log, zenoh_config=base.zenoh_config, sim_profile=base.sim_profile, board=base.board)
     try:
         stack.start(timeout_s=40.0)
         say(f"[{label}] simulated hand up in {time.monotonic() - t0:.1f} s")
@@ -90,45 +78,40 @@ def private_hand(base, root: Path, label: str = "all"):
         log.close()
 
 
-def run_one(name: str, args) -> dict:
+def run_one(name: str, args: ExperimentConfig) -> dict:
     """Run one experiment through the framework; returns {rc, metrics, out, wall_s, complete}."""
     from .. import main as sup_main
-    from ..framework import run_experiment
 
     t0 = time.monotonic()
     m = sup_main.load(name)
     if m is None:
         return {"name": name, "rc": 2, "metrics": {}, "out": args.out, "wall_s": 0.0, "complete": False,
                 "error": "not implemented"}
-    hand = getattr(m, "HAND", True)
-    if callable(hand):
-        hand = hand(args)
-    res = run_experiment(args, name, m.run, needs=getattr(m, "NEEDS", None), hand=hand)
+    res = sup_main.run_module(m, args)
     return {"name": name, "rc": res.rc, "metrics": res.metrics, "out": str(res.out),
             "wall_s": round(time.monotonic() - t0, 1), "complete": res.rc == 0, "error": res.error}
 
 
-def root_dir(args, prefix: str) -> Path:
+def root_dir(args: ExperimentConfig, prefix: str) -> Path:
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    p = Path(args.out) if getattr(args, "out", None) else paths.results_dir() / f"{prefix}-{stamp}"
+    p = Path(args.out) if args.out else paths.results_dir() / f"{prefix}-{stamp}"
     p.mkdir(parents=True, exist_ok=True)
     return p.resolve()
 
 
-def full_plan(args) -> list[tuple[str, dict]]:
+def full_plan(args: AllConfig) -> list[tuple[str, dict]]:
     """(experiment, overrides) at the paper's sizes (None: the experiment's own paper default)."""
     return [
-        ("calibration", {"reps": getattr(args, "reps", None)}),
-        ("estimation-accuracy", {"distances": getattr(args, "distances", None)}),
-        ("step-response", {"reps": getattr(args, "reps", None)}),
-        ("contact-switch", {}),
-        ("safe-grasp", {"objects": getattr(args, "objects", None), "forces": getattr(args, "forces", None),
-                        "trials": getattr(args, "trials", None)}),
-        ("hardness", {}),
+        ("calibration", {"reps": args.reps}),
+        ("estimation-accuracy", {"distances": args.distances, "finger": args.finger}),
+        ("step-response", {"reps": args.reps, "finger": args.finger}),
+        ("contact-switch", {"finger": args.finger}),
+        ("safe-grasp", {"objects": args.objects, "forces": args.forces, "trials": args.trials}),
+        ("hardness", {"finger": args.finger}),
     ]
 
 
-def run_plan(args, root: Path, plan, label: str, extra: dict | None = None, t0: float | None = None,
+def run_plan(args: ExperimentConfig, root: Path, plan, label: str, extra: dict | None = None, t0: float | None = None,
              keep: dict | None = None, result_path: Path | None = None) -> dict[str, dict]:
     """Run every (name, overrides) of the plan on one hand; stops at Ctrl-C.
 
@@ -157,7 +140,7 @@ def run_plan(args, root: Path, plan, label: str, extra: dict | None = None, t0: 
     if extra is not None:
         go(extra)
         return done
-    if getattr(args, "sim", False):
+    if args.sim:
         t_up = time.monotonic()
         with private_hand(args, root, label) as extra:
             done["_stack"] = {"wall_s": round(time.monotonic() - t_up, 1)}
@@ -177,7 +160,7 @@ LANE_B_OVERRIDES = {"step-response": {"parallel_profiles": True}}
 LANE_B_GRACE_S = 60.0  # after Ctrl-C: lane B vents and writes its partial results within this
 
 
-def _lane_child(base: dict, root: str, plan: list, label: str, log_path: str, result_path: str,
+def _lane_child(base: ExperimentConfig, root: str, plan: list, label: str, log_path: str, result_path: str,
                 parent_pid: int) -> None:
     """Entry of the second lane's process (multiprocessing spawn): its own simulated hand, its own log.
 
@@ -200,14 +183,14 @@ def _lane_child(base: dict, root: str, plan: list, label: str, log_path: str, re
     sys.stdout = open(1, "w", buffering=1, closefd=False)
     sys.stderr = open(2, "w", buffering=1, closefd=False)
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    run_plan(argparse.Namespace(**base), Path(root), plan, label, result_path=Path(result_path))
+    run_plan(base, Path(root), plan, label, result_path=Path(result_path))
 
 
 def _write_done(path: Path, done: dict) -> None:
     _atomic_write(path, json.dumps(done, default=str))
 
 
-def run_lanes(args, root: Path, plan, label: str = "all") -> dict[str, dict]:
+def run_lanes(args: ExperimentConfig, root: Path, plan, label: str = "all") -> dict[str, dict]:
     """Calibration first, then two simulated hands side by side: this process runs lane A, a spawned
     process lane B (LANE_B) on a second private hand with the same calibration. Wall time is the longer
     lane, not the sum. Ctrl-C here is forwarded to lane B once: each vents its hand and writes partials."""
@@ -215,9 +198,9 @@ def run_lanes(args, root: Path, plan, label: str = "all") -> dict[str, dict]:
 
     from ..framework import say
 
-    cal_dir = Path(getattr(args, "calibration_dir", None) or root / "sim-calibration").resolve()
+    cal_dir = Path(args.calibration_dir or root / "sim-calibration").resolve()
     cal_dir.mkdir(parents=True, exist_ok=True)
-    args = argparse.Namespace(**{**vars(args), "calibration_dir": str(cal_dir)})
+    args = args.replace(calibration_dir=str(cal_dir))
     first = [(n, o) for n, o in plan if n == "calibration"]
     lane_a = [(n, o) for n, o in plan if n != "calibration" and n not in LANE_B]
     lane_b = [(n, {**o, **LANE_B_OVERRIDES.get(n, {})}) for n, o in plan if n in LANE_B]
@@ -239,8 +222,7 @@ def run_lanes(args, root: Path, plan, label: str = "all") -> dict[str, dict]:
             done["_stack"] = {"wall_s": round(time.monotonic() - t0, 1)}
             done.update(run_plan(args, root, first, label, extra=extra, t0=t0))
             if (done.get("calibration") or {}).get("rc", 0) == 0 and lane_b:
-                base = {k: v for k, v in vars(args).items() if not callable(v)}
-                base["sim"] = True
+                base = args.replace(sim=True)
                 ctx = mp.get_context("spawn")
                 child = ctx.Process(target=_lane_child, name="softhand-lane-b",
                                     args=(base, str(root), lane_b, "lane-b", str(log_b), str(result_b), os.getpid()))
@@ -272,13 +254,11 @@ def run_lanes(args, root: Path, plan, label: str = "all") -> dict[str, dict]:
     return done
 
 
-def main(args) -> int:
+def main(args: AllConfig) -> int:
     root = root_dir(args, "all")
     t0 = time.monotonic()
-    lanes = getattr(args, "lanes", None) or (2 if getattr(args, "sim", False) else 1)
-    if lanes not in (1, 2):
-        raise SystemExit(f"--lanes {lanes}: expected 1 or 2")
-    if lanes == 2 and not getattr(args, "sim", False):
+    lanes = args.lanes or (2 if args.sim else 1)
+    if lanes == 2 and not args.sim:
         raise SystemExit("--lanes 2 needs --sim: a real hand runs one experiment at a time")
     if lanes == 2:
         done = run_lanes(args, root, full_plan(args), "all")
@@ -292,4 +272,4 @@ def main(args) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main(argparse.Namespace()))
+    sys.exit(main(AllConfig()))

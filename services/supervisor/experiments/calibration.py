@@ -21,10 +21,11 @@ import numpy as np
 from softhand import contract as C
 from softhand import fitting
 from softhand.bus import query
+from softhand.experiment_config import CalibrationConfig
 from softhand.topics import TOPICS
 
 from .. import plots
-from ..framework import Progress, Supervisor, fingers_arg, say
+from ..framework import Progress, Supervisor, say
 
 RAMP_UP_S = 1.0  # full duration: the paper's ramp to 60 kPa
 RAMP_UP_FAST_S = 0.6  # with --duration-scale < 1
@@ -34,13 +35,12 @@ RETURN_KPA = 5.0
 CMD_HZ = 50.0
 
 
-def HAND(args) -> bool:  # noqa: N802 (framework hook: does this run need a hand?)
-    return not getattr(args, "from_data", None)
+def HAND(cfg: CalibrationConfig) -> bool:  # noqa: N802 (framework hook: does this run need a hand?)
+    return not cfg.from_data
 
 
-def n_reps(args) -> int:
-    reps = getattr(args, "reps", None) or 35
-    scale = float(getattr(args, "duration_scale", 1.0) or 1.0)
+def n_reps(cfg: CalibrationConfig) -> int:
+    reps, scale = cfg.reps, cfg.duration_scale
     if scale >= 1.0:
         return int(reps)
     return int(max(min(reps, 4), round(reps * scale)))
@@ -193,13 +193,13 @@ def _store_fit_metrics(results, fits, paths=None):
 # ------------------------------------------------------------------ entry points
 
 
-def run(sup: Supervisor | None, results, args) -> None:
-    if getattr(args, "from_data", None):
+def run(sup: Supervisor | None, results, args: CalibrationConfig) -> None:
+    if args.from_data:
         return run_from_data(results, args)
     cfg = sup.cfg
-    fingers = fingers_arg(getattr(args, "fingers", None))
+    fingers = list(args.fingers)
     reps = n_reps(args)
-    kpa = float(getattr(args, "pressure_kpa", 60.0) or 60.0)
+    kpa = float(args.pressure_kpa)
     ramp_s = RAMP_UP_S if sup.duration_scale >= 1.0 else RAMP_UP_FAST_S
     m = results.metrics
     m.update({"source": "sim" if sup.is_sim else "hand", "fingers_calibrated": fingers, "reps": reps,
@@ -241,13 +241,13 @@ def run(sup: Supervisor | None, results, args) -> None:
     report(results, fits)
 
 
-def run_from_data(results, args) -> None:
+def run_from_data(results, args: CalibrationConfig) -> None:
     from softhand.cli import hand_config
 
     cfg = hand_config(args)
     path = Path(args.from_data)
     data = fitting.read_calibration_csv(path)
-    wanted = fingers_arg(getattr(args, "fingers", None))
+    wanted = list(args.fingers)
     data = {i: d for i, d in data.items() if i in wanted}
     if not data:
         raise ValueError(f"{path}: no data for fingers {wanted}")

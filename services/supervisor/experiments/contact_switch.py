@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from softhand import metrics as M
+from softhand.experiment_config import ContactSwitchConfig
 
 from .. import plots
 from ..framework import Progress, Supervisor, profiles_to_run, say
@@ -100,9 +101,9 @@ def one_repetition(sup: Supervisor, finger: int, profile: str, hold_s: float, re
     return {"metrics": out, "trace": trace, "segment": seg}
 
 
-def run(sup: Supervisor, results, args) -> None:
-    finger = int(getattr(args, "finger", 3) or 3)
-    reps = int(getattr(args, "reps", None) or (3 if sup.duration_scale >= 1.0 else 1))  # short runs: 1
+def run(sup: Supervisor, results, args: ContactSwitchConfig) -> None:
+    finger = args.finger
+    reps = args.reps or (3 if sup.duration_scale >= 1.0 else 1)  # short runs: 1
     hold_s = sup.scaled(HOLD_S, MIN_HOLD_S)
     profiles = profiles_to_run(sup, args)
     c = sup.cfg.control

@@ -23,13 +23,13 @@ import time
 import numpy as np
 
 from softhand import contract as C
+from softhand.experiment_config import EstimationAccuracyConfig
 
 from .. import plots
-from ..framework import Progress, Supervisor, floats_arg, say
+from ..framework import Progress, Supervisor, say
 from .calibration import ensure_calibrated
 from .step_response import wait_returned, with_retries
 
-DEFAULT_DISTANCES_MM = (20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 55.0)  # finger 3: bend ~25-80 deg at contact
 # the scale reading counts as "at the reference" within this (5 g; the paper: "approximately 2 N").
 # The estimate is compared with the scale at the same moments, so it only decides when the hold starts.
 TOLERANCE_N = 0.05
@@ -137,10 +137,10 @@ def reach_reference_operator(sup: Supervisor, finger: int, ref: float) -> tuple[
     return False, duty, None
 
 
-def run(sup: Supervisor, results, args) -> None:
-    finger = int(getattr(args, "finger", 3) or 3)
-    ref = float(getattr(args, "reference_n", 2.0) or 2.0)
-    dists = floats_arg(getattr(args, "distances", None), DEFAULT_DISTANCES_MM)
+def run(sup: Supervisor, results, args: EstimationAccuracyConfig) -> None:
+    finger = args.finger
+    ref = float(args.reference_n)
+    dists = list(args.distances)
     hold_s = sup.scaled(HOLD_S, MIN_HOLD_S)
     m = results.metrics
     m.update({"finger": finger, "reference_n": ref, "distances_mm": dists, "hold_s": hold_s,

@@ -4,7 +4,7 @@ One finger (`--finger`, default 3: the opposable finger, the CLI default for
 single-finger experiments) is ramped slowly in duty mode (open loop, no force
 control) three times:
 
-1. in free space, 0 -> RAMP_MAX_PCT, holding 40 % duty for a moment to read the
+1. in free space, 0 -> --ramp-max-pct (70 %), holding 40 % duty for a moment to read the
    bend the finger has there;
 2. against a spray can (rigid) and 3. against a woolly hat (soft), each placed
    so that the finger touches it at about 40 % duty: the distance is the
@@ -31,9 +31,10 @@ import time
 
 import numpy as np
 
+from softhand.experiment_config import HardnessConfig
+
 from .. import tables as T
 
-RAMP_MAX_PCT = 70.0
 RAMP_RATE_PCT_S = 12.0  # slow: the paper's "kept actuating" past contact
 HOLD_AT_40_S = 1.2
 CONTACT_DUTY_PCT = 40.0
@@ -42,14 +43,14 @@ CMD_HZ = 25.0
 OBJECTS = ("spray-can", "woolly-hat")
 
 
-def options(args) -> dict:
-    scale = float(getattr(args, "duration_scale", 1.0) or 1.0)
+def options(args: HardnessConfig) -> dict:
+    scale = args.duration_scale
     return {
-        "finger": int(getattr(args, "finger", None) or 3),
-        "seed": int(getattr(args, "seed", 1) or 0),
+        "finger": args.finger,
+        "seed": args.seed,
         "rate": min(RAMP_RATE_PCT_S / min(max(scale, 0.3), 1.0), 30.0),
-        "ramp_max": float(getattr(args, "ramp_max_pct", None) or RAMP_MAX_PCT),
-        "threshold": float(getattr(args, "rigid_slope", None) or T.RIGID_SLOPE_N_PER_DEG),
+        "ramp_max": float(args.ramp_max_pct),
+        "threshold": float(args.rigid_slope),
         "hold40": max(0.6, HOLD_AT_40_S * min(scale, 1.0)),
         "objects": list(OBJECTS),
     }
@@ -194,7 +195,7 @@ def plot(results, curves: dict) -> None:
     results.plot(fig, "hardness")
 
 
-def run(sup, results, args) -> None:
+def run(sup, results, args: HardnessConfig) -> None:
     o = options(args)
     i = o["finger"]
     from ..framework import Progress

@@ -17,16 +17,9 @@ Trial seeds use common random numbers: trial k of an object draws the same cup
 (yield force) at every set-point and for every controller, so the set-points and
 controllers are compared on the same population of cups (paired comparison).
 
-Options read from `args` (the CLI has objects/forces/trials/seed/duration_scale/gains;
-the rest are optional attributes, defaults in brackets):
-  baseline [both]: none | matched | fixed | both
-  baseline_duty [None]: one duty % for every finger and object (fixed baseline)
-  baseline_trials [= trials]: trials per object of the fixed-duty baseline
-  matched_trials [= trials // 5, >= 1]: trials per object and set-point of the duty-matched baseline
-  preshape_pct [20]: duty the approach ramp starts from
-  baseline_ref_n [2.0]: the set-point whose duty the fixed baseline copies
-  kp / ki [None]: gain override on top of --gains (tests: an overshooting controller)
-  shake_s [1.0 * duration_scale, >= 0.5]: shake duration of the lift-shake
+The options (objects, forces, trials, the baselines, preshape, shake, kp/ki overrides) are
+declared once, with defaults and help, in softhand.experiment_config.SafeGraspConfig
+(`softhand experiment safe-grasp --help`); `options()` adds the timings derived from them.
 """
 
 from __future__ import annotations
@@ -36,15 +29,13 @@ import time
 
 import numpy as np
 
+from softhand.experiment_config import SafeGraspConfig
+
 from .. import tables as T
 
 log = logging.getLogger("supervisor.safe_grasp")
 
 FINGERS = (1, 2, 3)
-DEFAULT_TRIALS = T.PAPER_TRIALS
-#: the approach ramp starts at this duty: well short of contact with the cups (about 27 % in the sim's
-#: scene), it saves about 0.6 s per grasp; the contact itself is still made by the slow approach ramp
-PRESHAPE_PCT = 20.0
 #: shake after the 1 s lift (the paper: "shook it randomly", no duration). The sim draws each trial's peak
 #: acceleration once, so a longer shake adds little risk of a drop; 1 s keeps 180 grasps near 11 minutes
 SHAKE_S = 1.0
@@ -57,43 +48,25 @@ PHASES: list[dict] = []  # wall time of each trial's phases (this process), for 
 # ------------------------------------------------------------------ options
 
 
-def parse_list(s, default, kind=str):
-    if s is None or s == "":
-        return list(default)
-    if isinstance(s, (list, tuple)):
-        return [kind(x) for x in s]
-    return [kind(x.strip()) for x in str(s).split(",") if x.strip()]
-
-
-def options(args, cfg=None) -> dict:
-    scale = float(getattr(args, "duration_scale", 1.0) or 1.0)
-    o = {
-        "objects": parse_list(getattr(args, "objects", None), T.PAPER_OBJECTS),
-        "forces": sorted(parse_list(getattr(args, "forces", None), T.PAPER_FORCES, float), reverse=True),
-        "trials": int(getattr(args, "trials", None) or DEFAULT_TRIALS),
-        "seed": int(getattr(args, "seed", 1) or 0),
+def options(args: SafeGraspConfig, cfg=None) -> dict:
+    """Every safe-grasp option of the config (one field each), and the timings derived from them."""
+    scale = args.duration_scale
+    o = args.own()
+    o.update({
+        "forces": sorted(args.forces, reverse=True),
+        "seed": args.seed,
         "scale": scale,
-        "baseline": getattr(args, "baseline", None) or "both",
-        "baseline_duty": getattr(args, "baseline_duty", None),
-        "baseline_ref_n": float(getattr(args, "baseline_ref_n", None) or 2.0),
-        "shake_s": float(getattr(args, "shake_s", None) or max(0.5, SHAKE_S * scale)),
+        "shake_s": float(args.shake_s or max(0.5, SHAKE_S * scale)),
         "hold_s": max(0.15, 0.3 * scale),  # on target this long before the lift
         "settle_timeout_s": 10.0,
         "duty_settle_s": max(0.8, 1.5 * scale),  # open-loop grasp: wait this long after the step
         "open_timeout_s": 4.0,
-        "preshape_pct": float(getattr(args, "preshape_pct", None) if getattr(args, "preshape_pct", None)
-                              is not None else PRESHAPE_PCT),
-    }
-    o["baseline_trials"] = int(getattr(args, "baseline_trials", None) or o["trials"])
-    o["matched_trials"] = int(getattr(args, "matched_trials", None) or max(1, o["trials"] // 5))
-    if o["baseline"] not in ("none", "matched", "fixed", "both"):
-        raise ValueError(f"baseline {o['baseline']!r}: expected none, matched, fixed or both")
-    bad = [x for x in o["objects"] if x not in ("plastic-cup", "paper-cup", "eggshell", "spray-can", "woolly-hat")]
-    if bad:
-        raise ValueError(f"safe-grasp objects {bad}: expected plastic-cup, paper-cup, eggshell")
-    kp, ki = getattr(args, "kp", None), getattr(args, "ki", None)
+        "baseline_trials": int(args.baseline_trials or args.trials),
+        "matched_trials": int(args.matched_trials or max(1, args.trials // 5)),
+    })
+    kp, ki = args.kp, args.ki
     if cfg is not None:
-        g = cfg.gains(getattr(args, "gains", None))
+        g = cfg.gains(args.gains)
         kp = g.kp if kp is None else kp
         ki = g.ki if ki is None else ki
     o["kp"], o["ki"] = kp, ki
@@ -412,7 +385,7 @@ def publish(results, trials, o, fixed_duty=None, fixed_desc=""):
 # ------------------------------------------------------------------ the experiment
 
 
-def run(sup, results, args) -> None:
+def run(sup, results, args: SafeGraspConfig) -> None:
     o = options(args, sup.cfg)
     PHASES.clear()
     ABORTED.clear()

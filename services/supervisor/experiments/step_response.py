@@ -25,6 +25,7 @@ import time
 import numpy as np
 
 from softhand import metrics as M
+from softhand.experiment_config import StepResponseConfig
 
 from .. import plots
 from ..framework import Progress, Supervisor, profiles_to_run, say
@@ -360,13 +361,13 @@ def target_trace(t, cmds):
     return tgt
 
 
-def run(sup: Supervisor, results, args) -> None:
-    finger = int(getattr(args, "finger", 3) or 3)
-    reps = int(getattr(args, "reps", None) or 5)
+def run(sup: Supervisor, results, args: StepResponseConfig) -> None:
+    finger = args.finger
+    reps = args.reps
     hold_s = sup.scaled(HOLD_S, MIN_HOLD_S)
     distance = CAN_DISTANCE_MM
     profiles = profiles_to_run(sup, args)
-    rounds = finger_plan(finger, profiles, bool(getattr(args, "parallel_profiles", False)))
+    rounds = finger_plan(finger, profiles, args.parallel_profiles)
     m = results.metrics
     m.update({"finger": finger, "reps": reps, "hold_s": hold_s, "steps_n": list(STEPS_N),
               "pressure_kpa": PRESSURE_KPA, "settling_band": SETTLING_BAND, "object": "spray-can",
