@@ -9,6 +9,7 @@ import datetime as _dt
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
 from softhand import metrics as M
@@ -16,14 +17,6 @@ from softhand.registry import PAPER_EXPERIMENTS as ORDER
 
 from . import tables as T
 from .results import _atomic_write
-
-
-def _get(d, *path, default=None):
-    for p in path:
-        if not isinstance(d, dict) or p not in d:
-            return default
-        d = d[p]
-    return d
 
 
 def _num(x, nd=2, unit=""):
@@ -36,12 +29,18 @@ def _num(x, nd=2, unit=""):
     return str(x)
 
 
-def _first(d: dict, keys, default=None):
-    for k in keys:
-        v = _get(d, *k) if isinstance(k, tuple) else d.get(k) if isinstance(d, dict) else None
-        if v is not None:
-            return v
-    return default
+class MissingMetric(KeyError):
+    """A complete run's metrics lack a name the report reads: the experiment and the report disagree (a bug)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+def need(m: dict, key: str, part: str):
+    """m[key] by its declared name (the value may be None: not measurable); a missing key is an error."""
+    if key not in m:
+        raise MissingMetric(f"{part}: its results.json metrics have no {key!r}")
+    return m[key]
 
 
 #: The paper's numbers as closed ranges, one reading rule for all (docs/results.md, "How the difference
@@ -75,32 +74,38 @@ def same_or(a, b, words=("same", "different")) -> str:
 
 
 def rows_calibration(m: dict) -> list[tuple]:
-    fingers = m.get("fingers") or {}
-    degs = {k: v.get("degree") for k, v in fingers.items()}
-    r2 = {k: v.get("r2") for k, v in fingers.items()}
+    part = "calibration"
+    fingers = need(m, "fingers", part) if m else {}
+    degs = {k: need(v, "degree", part) for k, v in fingers.items()}
+    r2 = {k: need(v, "r2", part) for k, v in fingers.items()}
     deg_txt = ", ".join(f"finger {k}: {d}" for k, d in degs.items()) or "-"
     r2_txt = ", ".join(f"{k}: {_num(v, 4)}" for k, v in r2.items()) or "-"
     n4 = sum(1 for d in degs.values() if d == 4)
-    reps = m.get("reps")
+    reps = need(m, "reps", part) if m else None
     return [
         ("Fig. 5 (bottom): polynomial degree chosen by BIC", "4 for every finger", deg_txt,
          f"Degree 4 for {n4} of {len(degs)} fingers." if degs else "Not run."),
         ("Fig. 5 (top): fit quality", "high R² (value not given)", r2_txt,
-         f"Lowest R² {_num(m.get('r2_min'), 4)}; the paper gives no number to compare." if degs else "Not run."),
+         f"Lowest R² {_num(need(m, 'r2_min', part), 4)}; the paper gives no number to compare." if degs
+         else "Not run."),
         ("Calibration data", "35 free-space ramps to 60 kPa per finger",
-         f"{reps if reps is not None else '-'} ramps to {m.get('pressure_kpa', '-')} kPa",
+         f"{reps if reps is not None else '-'} ramps to {need(m, 'pressure_kpa', part) if m else '-'} kPa",
          (f"{reps} of the paper's 35 ramps." if isinstance(reps, int) else "Not run.")),
     ]
 
 
 def rows_estimation(m: dict) -> list[tuple]:
-    lo = _first(m, ["single_error_min_n", "min_error_n", "error_min_n"])
-    hi = _first(m, ["single_error_max_n", "max_error_n", "error_max_n"])
-    rms = _first(m, ["single_error_rms_n", "rms_error_n"])
+    if not m:
+        return [("Fig. 7: contact-force estimation error against a scale at ~2 N", "0.01 to 0.15 N", "-", "Not run.")]
+    part = "estimation-accuracy"
+    # the hold means, as the paper's Fig. 7 reads (experiments/estimation_accuracy.py); single readings beside
+    lo, hi, rms = (need(m, k, part) for k in ("min_error_n", "max_error_n", "rms_error_n"))
+    s_rms, s_max = need(m, "single_error_rms_n", part), need(m, "single_error_max_n", part)
     if lo is None and hi is None:
         return [("Fig. 7: contact-force estimation error against a scale at ~2 N", "0.01 to 0.15 N", "-",
-                 "Not run." if not m else "Not measured.")]
-    val = f"{_num(lo, 3)} to {_num(hi, 3)} N" + (f" (RMS {_num(rms, 3)} N)" if rms is not None else "")
+                 "Not measured.")]
+    val = f"{_num(lo, 3)} to {_num(hi, 3)} N over the hold means (RMS {_num(rms, 3)} N); single readings RMS " \
+          f"{_num(s_rms, 3)} N, max {_num(s_max, 3)} N"
     diff = f"Smallest error: {versus(lo, 'estimation_error_n', ' N')} Largest: {versus(hi, 'estimation_error_n', ' N')}"
     return [("Fig. 7: contact-force estimation error against a scale at ~2 N", "0.01 to 0.15 N", val, diff)]
 
@@ -108,24 +113,24 @@ def rows_estimation(m: dict) -> list[tuple]:
 def rows_step(m: dict) -> list[tuple]:
     if not m:
         return [("Fig. 8: step 0 -> 3 -> 2 N", "RMS 0.1 N, settling ~400 ms", "-", "Not run.")]
-    prof, law = m.get("profile"), m.get("law")
+    part = "step-response"
     out = []
-    profs = m.get("profiles") or {prof: m}
-    for name, pm in profs.items():
-        tag = f"{name} gains (Kp {_num(pm.get('kp'), 3).rstrip('0').rstrip('.')}, Ki " \
-              f"{_num(pm.get('ki'), 3).rstrip('0').rstrip('.')}, {pm.get('law', law) or '-'})"
-        up, upt = pm.get("settling_up_s"), pm.get("settling_up_truth_s")
-        rng = pm.get("settling_up_truth_range_s")
+    for name, pm in need(m, "profiles", part).items():
+        g = lambda k, pm=pm: need(pm, k, f"{part} profile {name}")  # noqa: E731
+        tag = f"{name} gains (Kp {_num(g('kp'), 3).rstrip('0').rstrip('.')}, Ki " \
+              f"{_num(g('ki'), 3).rstrip('0').rstrip('.')}, {g('law') or '-'})"
+        up, upt = g("settling_up_s"), g("settling_up_truth_s")
+        rng = g("settling_up_truth_range_s")
         out += [
             (f"Fig. 8: up-step settling, ±5 % of the step, {tag}", "~400 ms",
              f"{_num(upt, 2)} s on the truth" + (f" (range {_num(rng[0], 2)}-{_num(rng[1], 2)} s)" if rng else "")
              + f", {_num(up, 2)} s on the estimate",
              "Truth: " + versus(upt, "step_settling_s", " s")),
             (f"Fig. 8: RMS error, {tag}", "0.1 N",
-             f"{_num(pm.get('rms_hold_n'), 3)} N over the hold, {_num(pm.get('rms_settled_n'), 3)} N after settling "
-             f"(estimate); truth {_num(pm.get('rms_hold_truth_n'), 3)} / {_num(pm.get('rms_settled_truth_n'), 3)} N",
-             "Estimate over the hold: " + versus(pm.get("rms_hold_n"), "step_rms_n", " N")),
-            (f"Fig. 8: overshoot on the truth, {tag}", "not reported", _num(pm.get("overshoot_truth_n"), 3, " N"),
+             f"{_num(g('rms_hold_n'), 3)} N over the hold, {_num(g('rms_settled_n'), 3)} N after settling "
+             f"(estimate); truth {_num(g('rms_hold_truth_n'), 3)} / {_num(g('rms_settled_truth_n'), 3)} N",
+             "Estimate over the hold: " + versus(g("rms_hold_n"), "step_rms_n", " N")),
+            (f"Fig. 8: overshoot on the truth, {tag}", "not reported", _num(g("overshoot_truth_n"), 3, " N"),
              "The paper gives no number."),
         ]
     return out
@@ -134,21 +139,21 @@ def rows_step(m: dict) -> list[tuple]:
 def rows_contact(m: dict) -> list[tuple]:
     if not m:
         return [("Fig. 9: contact switch to 2.5 N", "settles ~800 ms, RMS 0.21 N, duty 45-55 %", "-", "Not run.")]
+    part = "contact-switch"
     out = []
-    profs = m.get("profiles") or {m.get("profile"): m}
-    for name, pm in profs.items():
-        tag = f"{name} gains ({pm.get('law', m.get('law')) or '-'})"
-        st = pm.get("settling_up_truth_s")
-        rms = pm.get("rms_hold_n")
-        band = pm.get("duty_band_pct")
-        ov = pm.get("overshoot_truth_n")
-        reps = pm.get("repetitions") or []
-        p595 = [r.get("duty_p5_p95_pct") for r in reps if r.get("duty_p5_p95_pct")]
+    for name, pm in need(m, "profiles", part).items():
+        g = lambda k, pm=pm: need(pm, k, f"{part} profile {name}")  # noqa: E731
+        tag = f"{name} gains ({g('law') or '-'})"
+        st = g("settling_up_truth_s")
+        rms = g("rms_hold_n")
+        band = g("duty_band_pct")
+        ov = g("overshoot_truth_n")
+        p595 = [p for r in g("repetitions") if (p := need(r, "duty_p5_p95_pct", f"{part} repetition"))]
         lo5 = min(x[0] for x in p595) if p595 else None
         hi95 = max(x[1] for x in p595) if p595 else None
         out += [
             (f"Fig. 9: settling after contact (2.5 N), {tag}", "~800 ms",
-             f"{_num(st, 2)} s (truth, ±5 %), {_num(pm.get('settling_up_s'), 2)} s (estimate)",
+             f"{_num(st, 2)} s (truth, ±5 %), {_num(g('settling_up_s'), 2)} s (estimate)",
              "Truth: " + versus(st, "switch_settling_s", " s")),
             (f"Fig. 9: RMS error, {tag}", "0.21 N", f"{_num(rms, 3)} N over the hold (estimate)",
              versus(rms, "switch_rms_n", " N")),
@@ -163,12 +168,13 @@ def rows_contact(m: dict) -> list[tuple]:
 
 
 def rows_safe(m: dict) -> list[tuple]:
-    if not m or not m.get("table"):
+    part = "safe-grasp"
+    if not m or not need(m, "table", part):
         return [("Table I", "see the paper", "-", "Not run.")]
     rows = m["table"]
-    best = m.get("best", {})
+    best = need(m, "best", part)
     out = []
-    vci = m.get("paper_versus_ci95") or T.paper_versus_ci(rows)
+    vci = need(m, "paper_versus_ci95", part)
     for obj in ("plastic-cup", "paper-cup"):
         rs = [r for r in rows if r["object"] == obj]
         if not rs:
@@ -187,11 +193,11 @@ def rows_safe(m: dict) -> list[tuple]:
                     f"The paper's percentage is within the project's 95 % interval in {k} of {len(cells)} cells, "
                     f"above it in {above}, below it in {below}."))
     if any(r["object"] == "eggshell" for r in rows):
-        broke = m.get("eggshell_broken_any")
+        broke = need(m, "eggshell_broken_any", part)
         mx = max((r["target_n"] for r in rows if r["object"] == "eggshell"), default=None)
         out.append(("Eggshell", "never broke, up to 4 N", "broke" if broke else f"never broke (up to {mx:g} N)",
                     same_or(bool(broke), False)))
-    cmp = m.get("comparison")
+    cmp = m.get("comparison")  # declared only when a baseline ran (not with --baseline none)
     if cmp:
         fs, xs = cmp.get("force_mean_success_pct"), cmp.get("fixed_mean_success_pct")
         word = "-" if fs is None or xs is None else "higher" if fs > xs else "equal" if fs == xs else "lower"
@@ -202,24 +208,40 @@ def rows_safe(m: dict) -> list[tuple]:
 
 
 def rows_hardness(m: dict) -> list[tuple]:
-    if not m or not m.get("objects"):
+    part = "hardness"
+    if not m or not need(m, "objects", part):
         return [("Fig. 11: hardness", "spray can vs woolly hat told apart", "-", "Not run.")]
     objs = m["objects"]
 
     def stiff(x):
         return "> 100" if isinstance(x, (int, float)) and x >= 100 else _num(x, 3)
 
-    txt = "; ".join(f"{T.label(k)}: {v['class']} ({stiff(v.get('slope_n_per_deg'))} N/deg)" for k, v in objs.items())
+    txt = "; ".join(f"{T.label(k)}: {need(v, 'class', part)} ({stiff(need(v, 'slope_n_per_deg', part))} N/deg)"
+                    for k, v in objs.items())
     return [("Fig. 11: hardness from bend vs contact force", "can: bend stops, force rises; hat: both rise",
-             txt, ("Same: both classified right." if m.get("correct") else
+             txt, ("Same: both classified right." if need(m, "correct", part) else
                    "Different: at least one classification is wrong."))]
+
+
+ROWS = {"calibration": rows_calibration, "estimation-accuracy": rows_estimation, "step-response": rows_step,
+        "contact-switch": rows_contact, "safe-grasp": rows_safe, "hardness": rows_hardness}
+
+
+def part_rows(name: str, fn, run: dict | None) -> list[tuple]:
+    """The rows of one part. A metric the report reads and a complete run lacks is a report error, said in the
+    row and on stderr; an incomplete run says which metric it did not get to."""
+    try:
+        return fn((run or {}).get("metrics") or {})
+    except MissingMetric as e:
+        if run is not None and not run.get("complete"):
+            return [(name, "-", "-", f"Incomplete run (rc {run.get('rc')}): {e}.")]
+        print(f"REPRODUCTION.md: report error: {e}", file=sys.stderr, flush=True)
+        return [(name, "-", "-", f"Report error: {e} (the experiment and the report disagree).")]
 
 
 def write_reproduction(root: Path, done: dict, wall_s: float, label: str = "all") -> Path:
     get = lambda n: (done.get(n) or {}).get("metrics") or {}  # noqa: E731
-    rows = (rows_calibration(get("calibration")) + rows_estimation(get("estimation-accuracy")) +
-            rows_step(get("step-response")) + rows_contact(get("contact-switch")) + rows_safe(get("safe-grasp")) +
-            rows_hardness(get("hardness")))
+    rows = [r for name, fn in ROWS.items() for r in part_rows(name, fn, done.get(name))]
     L = ["# Reproduction of Le, Lundell, Kyrki: Safe Grasping with a Force Controlled Soft Robotic Hand", "",
          f"Produced by `softhand {'demo' if label == 'demo' else 'experiment all'}` on "
          f"{_dt.datetime.now().astimezone().isoformat(timespec='seconds')}"

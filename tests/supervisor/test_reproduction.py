@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from softhand_services.supervisor import reproduction as A
 from softhand_services.supervisor import tables as T
 
@@ -24,6 +26,11 @@ def test_versus_words_follow_the_numbers():
     assert "incremental-counts" in A.rows_step(_step(0.42))[0][0]
 
 
+def _safe(trials, best):
+    table = T.outcome_table(trials)
+    return {"table": table, "best": best, "paper_versus_ci95": T.paper_versus_ci(table), "eggshell_broken_any": False}
+
+
 def test_contact_rows_and_table_rows_are_computed():
     pm = {"law": "positional-pct", "settling_up_truth_s": 0.8, "settling_up_s": 0.7, "rms_hold_n": 0.3,
           "duty_band_pct": 10.0, "overshoot_truth_n": 0.2,
@@ -36,7 +43,26 @@ def test_contact_rows_and_table_rows_are_computed():
         "Fig. 9: duty while force-controlled"] and "Band: Within" in d["Fig. 9: duty while force-controlled"]
     assert d["Fig. 9: overshoot at contact (truth)"].startswith("Above")
     tr = [T.Trial("plastic-cup", 1.0, k, k, deformed=k < 1) for k in range(10)]
-    safe = A.rows_safe({"table": T.outcome_table(tr), "best": {"plastic-cup": 1.0}})
+    safe = A.rows_safe(_safe(tr, {"plastic-cup": 1.0}))
     assert safe[0][3] == "Same." and "within the project's 95 % interval in 2 of 2 cells" in safe[1][3]
-    safe = A.rows_safe({"table": T.outcome_table(tr), "best": {"plastic-cup": 1.5}})
+    safe = A.rows_safe(_safe(tr, {"plastic-cup": 1.5}))
     assert safe[0][3] == "Higher than the paper's 1 N."
+
+
+def test_a_missing_metric_is_an_error_never_a_guess(tmp_path, capsys):
+    """The report reads declared names only: a complete run without one gets a report-error row (and stderr),
+    an incomplete run says what it did not measure; nothing falls back to another key."""
+    est = {"min_error_n": 0.02, "max_error_n": 0.12, "rms_error_n": 0.07, "single_error_rms_n": 0.1,
+           "single_error_max_n": 0.3}
+    row = A.rows_estimation(est)[0]
+    assert row[2].startswith("0.020 to 0.120 N over the hold means") and "Smallest error: Within" in row[3]
+    del est["min_error_n"]
+    with pytest.raises(A.MissingMetric, match="min_error_n"):
+        A.rows_estimation({**est, "error_min_n": 0.02})  # an older spelling is not read
+    done = {"estimation-accuracy": {"rc": 0, "complete": True, "metrics": est, "out": str(tmp_path), "wall_s": 1.0},
+            "hardness": {"rc": 130, "complete": False, "metrics": {"hardness_partial": 1}, "out": str(tmp_path),
+                         "wall_s": 1.0}}
+    rep = A.write_reproduction(tmp_path, done, 2.0).read_text()
+    assert "Report error: estimation-accuracy: its results.json metrics have no 'min_error_n'" in rep
+    assert "Incomplete run (rc 130): hardness: its results.json metrics have no 'objects'" in rep
+    assert "report error" in capsys.readouterr().err

@@ -223,7 +223,7 @@ def run(sup: Supervisor, results, args: EstimationAccuracyConfig) -> None:
             f"{m['single_error_max_n']:.3f} N ({allsingle.size} readings); hold means: max |error| "
             f"{m['max_error_n']:.3f} N, RMS {m['rms_error_n']:.3f} N over {len(rows)} distances")
     else:
-        m["max_error_n"] = m["rms_error_n"] = m["single_error_rms_n"] = m["single_error_max_n"] = None
+        m["max_error_n"] = m["min_error_n"] = m["rms_error_n"] = m["single_error_rms_n"] = m["single_error_max_n"] = None
     lines = ["# Contact-force estimation accuracy (paper Figs. 6-7)", "",
              f"Finger {finger} presses a scale until it reads {ref:g} N (held {hold_s:.1f} s); the estimate "
              f"F_c = F_m - F_i(bend) is compared with the scale reading, each single estimate and the hold mean. "
