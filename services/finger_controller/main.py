@@ -22,7 +22,7 @@ from collections import deque
 
 import zenoh
 
-from softhand.bus import Node
+from softhand.bus import Node, decoder
 from softhand.config import Drive, Transfer
 from softhand.contract import CmdVerdict, ContractError, FingerCmd, FingerControl, FingerDuty, FingerState
 from softhand.control import CmdResult, FingerLogic, StepOut
@@ -68,6 +68,7 @@ class FingerController:
         self.pub_control = node.publisher(TOPICS.finger_control, finger=finger)
         self.sub_cmd = node.subscribe(TOPICS.finger_cmd, self._on_cmd, finger=finger)
         # the same command as a query: the client gets this command's own verdict (docs/bus.md CmdVerdict)
+        self._decode_cmd = decoder(TOPICS.finger_cmd, finger)  # a query carries its payload as a sample does
         self.q_cmd = node.session.declare_queryable(node.keys.cmd(finger), self._on_cmd_query)
         self._newest: FingerState | None = None  # tick-cb: the newest decoded state, not yet stepped
         if drive == Drive.STATE:
@@ -102,7 +103,7 @@ class FingerController:
             try:
                 if query.payload is None:
                     raise ContractError("a command query needs a FingerCmd payload")
-                cmd = FingerCmd.decode(query.payload.to_bytes())
+                cmd = self._decode_cmd(query)
             except ContractError as e:
                 self.node.bad_input(str(query.key_expr), e, kind="cmd-query")
                 verdict = CmdVerdict(self.finger, False, f"bad command: {e}"[:1024], self.logic.mode, time.time_ns())

@@ -30,10 +30,10 @@ def run(rate: int, seconds: float) -> dict:
     import serial
 
     from softhand import protocol as P
-    from softhand.bus import open_session
+    from softhand.bus import open_session, typed_subscriber
     from softhand.config import sim_pty_link
-    from softhand.contract import Keys, ServiceStatus
     from softhand.launcher import Stack
+    from softhand.topics import TOPICS
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     hand_id = "bench" + uuid.uuid4().hex[:6]
@@ -62,8 +62,8 @@ def run(rate: int, seconds: float) -> dict:
         pid = st.child("sim-board").proc.pid
         status = []
         sess = open_session(endpoint, "client", wait_s=10)
-        sub = sess.declare_subscriber(Keys(hand_id).status("sim-board"),
-                                      lambda smp: status.append(ServiceStatus.decode(smp.payload.to_bytes())))
+        sub = typed_subscriber(sess, TOPICS.status, hand_id, status.append, lambda _k, e: print(f"bad status: {e}"),
+                               service="sim-board")
         cpu0, t0 = _cpu_s(pid), time.monotonic()
         n_frames, us_first, us_last = 0, None, None
         duty, t_change, armed, latencies = 0, t0, False, []

@@ -24,25 +24,19 @@ from dataclasses import dataclass
 
 import zenoh
 
-from .bus import default_endpoint, live_services, open_session
+from .bus import decoder, default_endpoint, live_services, open_session, typed_subscriber
 from .contract import (
     FINGERS,
     BoardStatus,
-    CalibrationModel,
-    CmdVerdict,
     ContractError,
     FingerCmd,
     FingerControl,
-    FingerDuty,
     FingerState,
     Keys,
     Message,
-    SensorFrame,
     ServiceStatus,
-    SimAction,
-    SimScene,
-    SimTruth,
 )
+from .topics import TOPICS
 
 __all__ = ["Hand", "HandError", "Verdict", "HandStatus", "message_type"]
 
@@ -93,23 +87,10 @@ class HandStatus:
                 "link_up": self.link_up, "missing": self.missing(), "ok": self.ok}
 
 
-_LEAVES: dict[str, type[Message]] = {
-    "state": FingerState, "cmd": FingerCmd, "duty": FingerDuty, "control": FingerControl,
-    "board/sensors": SensorFrame, "board/status": BoardStatus, "sim/truth": SimTruth, "sim/scene": SimScene,
-    "sim/action": SimAction, "status": ServiceStatus, "calibration": CalibrationModel,
-}
-
-
 def message_type(key: str) -> type[Message] | None:
-    """The contract message carried on `key` (a full key or one relative to softhand/<hand>/)."""
-    parts = key.split("/")
-    if len(parts) >= 2 and parts[0] == "softhand":
-        parts = parts[2:]
-    if len(parts) == 3 and parts[0] == "finger":
-        return _LEAVES.get(parts[2])
-    if len(parts) == 2 and parts[0] in ("status", "calibration"):
-        return _LEAVES[parts[0]]
-    return _LEAVES.get("/".join(parts))
+    """The contract message carried on `key` (a full key or one relative to softhand/<hand>/): the topic table's."""
+    hit = TOPICS.of_key(key if key.startswith("softhand/") else f"softhand/_/{key}")
+    return None if hit is None else hit[0].message
 
 
 class Hand:
@@ -138,21 +119,23 @@ class Hand:
         self._control: dict[int, FingerControl] = {}
         self._subs: list = []
         self._closed = False
+        self.bad_messages = 0  # payloads that failed the contract (decoded, validated and finger-checked)
         try:
             for i in FINGERS:
-                self._subs.append(session.declare_subscriber(self.keys.state(i), self._on_state(i)))
-                self._subs.append(session.declare_subscriber(self.keys.control(i), self._on_control(i)))
+                self._subs.append(typed_subscriber(session, TOPICS.finger_state, hand_id, self._on_state(i), self._bad,
+                                                   finger=i))
+                self._subs.append(typed_subscriber(session, TOPICS.finger_control, hand_id, self._on_control(i),
+                                                   self._bad, finger=i))
         except BaseException:
             self.close()
             raise
 
     # ------------------------------------------------------------ latest messages
+    def _bad(self, _key: str, _err: Exception) -> None:
+        self.bad_messages += 1
+
     def _on_state(self, i: int):
-        def on(sample):
-            try:
-                m = FingerState.decode(sample.payload.to_bytes())
-            except ContractError:
-                return
+        def on(m: FingerState) -> None:
             with self._cond:
                 self._state[i] = m
                 self._state_n[i] += 1
@@ -160,11 +143,7 @@ class Hand:
         return on
 
     def _on_control(self, i: int):
-        def on(sample):
-            try:
-                m = FingerControl.decode(sample.payload.to_bytes())
-            except ContractError:
-                return
+        def on(m: FingerControl) -> None:
             with self._cond:
                 self._control[i] = m
         return on
@@ -256,7 +235,7 @@ class Hand:
                 err = reply.err
                 return Verdict(i, False, f"error reply: {err.payload.to_string() if err is not None else '?'}")
             try:
-                v = CmdVerdict.decode(reply.ok.payload.to_bytes())
+                v = decoder(TOPICS.cmd_verdict, i)(reply.ok)
             except ContractError as e:
                 return Verdict(i, False, f"malformed verdict: {e}")
             return Verdict(v.finger, v.accepted, v.reason, v.mode)
@@ -286,16 +265,20 @@ class Hand:
         """
         key = topic if topic.startswith("softhand/") else f"{self.keys.prefix}/{topic}"
 
+        decoders: dict[str, Callable] = {}
+
         def on(sample):
             if raw:
                 callback(sample)
                 return
-            cls = message_type(str(sample.key_expr))
-            if cls is None:
+            hit = TOPICS.of_key(str(sample.key_expr))
+            if hit is None or hit[0].message is None:
                 return
+            dec = decoders.get(hit[0].name) or decoders.setdefault(hit[0].name, decoder(hit[0]))
             try:
-                m = cls.decode(sample.payload.to_bytes())
+                m = dec(sample)
             except ContractError:
+                self.bad_messages += 1
                 return
             callback(m)
         sub = self.session.declare_subscriber(key, on)
@@ -309,26 +292,19 @@ class Hand:
         bad: list[str] = []
         lock = threading.Lock()
 
-        def on_board(s):
-            try:
-                m = BoardStatus.decode(s.payload.to_bytes())
-            except ContractError as e:
-                bad.append(f"{s.key_expr}: {e}")
-                return
+        def on_board(m: BoardStatus) -> None:
             with lock:
                 board["m"] = m
 
-        def on_svc(s):
-            try:
-                m = ServiceStatus.decode(s.payload.to_bytes())
-            except ContractError as e:
-                bad.append(f"{s.key_expr}: {e}")
-                return
+        def on_svc(m: ServiceStatus, s) -> None:
             with lock:
                 svc[str(s.key_expr).rsplit("/", 1)[-1]] = m
 
-        subs = [self.session.declare_subscriber(self.keys.board_status, on_board),
-                self.session.declare_subscriber(self.keys.status_all, on_svc)]
+        def on_bad(key: str, e: Exception) -> None:
+            bad.append(f"{key}: {e}")
+
+        subs = [typed_subscriber(self.session, TOPICS.board_status, self.hand_id, on_board, on_bad),
+                typed_subscriber(self.session, TOPICS.status, self.hand_id, on_svc, on_bad, pass_sample=True)]
         try:
             alive = live_services(self.session, self.keys, min(1.0, timeout_s))
             deadline = time.monotonic() + timeout_s
