@@ -23,8 +23,7 @@ SERVICES = REPO / "services"
 # loop crosses services, so it cannot live in softhand)
 ALLOWED_CROSSINGS = {("supervisor", "sim_board")}
 TESTS_OF_TOOLS = {"tests/test_tools_sweep.py"}
-# `softhand doctor` opens the board itself with board-io's serial code (move BoardHardware into softhand to drop it)
-LIB_USES_SERVICE = {("shared/softhand/doctor.py", "softhand_services.board_io.hardware")}
+LIB_USES_SERVICE: set[tuple[str, str]] = set()  # none: `softhand doctor` and board-io share softhand.hardware
 
 
 def _py(root: Path) -> list[Path]:

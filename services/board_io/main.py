@@ -26,10 +26,10 @@ import time
 from softhand import protocol as p
 from softhand.bus import LatencyLog, Node
 from softhand.contract import FINGERS, BoardStatus, FingerCmd, FingerDuty, SensorFrame
+from softhand.hardware import LINK_ERRORS, BoardHardware, LinkError, SeqUnwrapper, resolve_port
 from softhand.sensors import pressure_adc_to_kpa
 from softhand.topics import TOPICS
 
-from .hardware import LINK_ERRORS, BoardHardware, LinkError, SeqUnwrapper, resolve_port
 from .state import DutyTable, LatencyStats
 
 log = logging.getLogger("board-io")

@@ -96,7 +96,7 @@ def _serial(cfg) -> tuple[list[Check], bool]:
 def _hello(cfg, board_io_alive: bool) -> Check:
     if board_io_alive:
         return Check("firmware HELLO", "skip", "board-io holds the port (its board/status is checked below)")
-    from softhand_services.board_io.hardware import BoardHardware
+    from softhand.hardware import BoardHardware
 
     hw = BoardHardware(cfg.serial.port, cfg.serial.baud, cfg.hand.n_fingers, cfg.rates.sensor_hz,
                        cfg.serial.hello_timeout_s)

@@ -6,7 +6,7 @@ import pytest
 
 from softhand import protocol as p
 from softhand.contract import SensorFrame
-from softhand_services.board_io.hardware import BoardHardware, LinkError, SeqUnwrapper
+from softhand.hardware import BoardHardware, LinkError, SeqUnwrapper
 from softhand_services.board_io.main import encode_sensor_frame
 from softhand_services.board_io.state import DutyTable, LatencyStats
 

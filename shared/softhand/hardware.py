@@ -1,8 +1,8 @@
-"""board-io's hardware interface (the ros2_control split): open / read / write over pyserial.
+"""The board's hardware interface (the ros2_control split): open / read / write over pyserial.
 
 No Zenoh here. `BoardHardware` owns the serial port, the frame decoder and the
-board's 16-bit sequence numbers; the service loop (main.py) owns policy (stale
-duties, keep-alive, back-off, status).
+board's 16-bit sequence numbers; the service loop (services/board_io/main.py) owns policy (stale
+duties, keep-alive, back-off, status). `softhand doctor` opens the board with it too.
 """
 
 from __future__ import annotations
