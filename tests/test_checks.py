@@ -18,10 +18,10 @@ REPO = Path(__file__).resolve().parents[1]
 LIB = REPO / "shared" / "softhand"
 SERVICES = REPO / "services"
 
-# known crossings, kept visible: hardness reads the simulated finger length from the sim's scene file;
-# tests/test_tools_sweep.py tests tools/sim_loop.py and tools/robustness_sweep.py themselves (the in-process
-# loop crosses services, so it cannot live in softhand)
-ALLOWED_CROSSINGS = {("supervisor", "sim_board")}
+# known crossings, kept visible: tests/test_tools_sweep.py tests tools/sim_loop.py and tools/robustness_sweep.py
+# themselves (the in-process loop runs the sim-board's physics and the force-estimator's core together, so it
+# can live neither in softhand nor in one service)
+ALLOWED_CROSSINGS: set[tuple[str, str]] = set()  # none: hardness reads the finger length from the sim-board's status
 TESTS_OF_TOOLS = {"tests/test_tools_sweep.py"}
 LIB_USES_SERVICE: set[tuple[str, str]] = set()  # none: `softhand doctor` and board-io share softhand.hardware
 

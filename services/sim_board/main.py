@@ -362,7 +362,8 @@ def main(args) -> int:
             board = SimBoard(cfg, scene, seed, link, node)
             log.info("pty %s -> %s; seed %d, scene %s (profile %s), physics %.0f Hz, sensors %d Hz",
                      link, board.pty.path, seed, scene_file, profile, board.hz, board.sensor_rate)
-        node.info.update(seed=seed, scene=str(scene_file), board=kind, sim_profile=profile)
+        node.info.update(seed=seed, scene=str(scene_file), board=kind, sim_profile=profile,
+                         **{f"finger{i}_length_mm": float(f.length_mm) for i, f in scene.fingers.items()})
         while not node.stop:
             board.poll()
         log.info("stopping (signal %s): venting", node.stop.signum)

@@ -88,6 +88,7 @@ class Supervisor:
         self.cfg: HandConfig = hand_config(args)
         self.sim_requested = bool(args.sim)
         self.sim_profile_seen: str | None = None
+        self.sim_info: dict = {}  # the sim-board's latest status info
         try:
             if self.sim_requested:
                 self._start_sim(log_path)
@@ -147,10 +148,19 @@ class Supervisor:
                                            service="sim-board"))
 
     def _on_sim_status(self, st: C.ServiceStatus) -> None:
-        """The sim-board's own word on its plant profile (status info sim_profile, 1 Hz)."""
-        prof = (st.info or {}).get("sim_profile")
+        """The sim-board's own word on its plant (status info: sim_profile, finger<i>_length_mm, ... at 1 Hz)."""
+        info = dict(st.info or {})
+        self.sim_info = info
+        prof = info.get("sim_profile")
         if isinstance(prof, str):
             self.sim_profile_seen = prof
+
+    def sim_status(self, key: str, timeout_s: float = 2.5):
+        """One value of the simulated hand's status info (None on a real hand, or when it does not report it)."""
+        if not self.is_sim:
+            return None
+        self.wait_for(lambda: key in self.sim_info, timeout_s, interval_s=0.05)
+        return self.sim_info.get(key)
 
     def sim_profile(self, timeout_s: float = 2.5) -> str | None:
         """The plant profile of the simulated hand (None on a real hand); waits for its status."""

@@ -9,8 +9,8 @@ control) three times:
 2. against a spray can (rigid) and 3. against a woolly hat (soft), each placed
    so that the finger touches it at about 40 % duty: the distance is the
    contact-point deflection of the finger at the 40 % bend, d = L (1 - cos t) / t
-   (constant curvature, t the bend in radians, L the finger length; the sim's
-   scene file gives L, FINGER_LENGTH_MM otherwise). The duty at which contact
+   (constant curvature, t the bend in radians, L the finger length; the
+   sim-board reports L from its scene, FINGER_LENGTH_MM otherwise). The duty at which contact
    was really detected is reported (`contact_duty_pct`).
 
 From the finger state (bend_deg, estimated contact force, contact flag) the part
@@ -65,14 +65,12 @@ def deflection_mm(bend_deg: float, length_mm: float) -> float:
 
 
 def finger_length_mm(sup, finger: int) -> tuple[float, str]:
+    """The simulated finger's length as the running sim-board reports it (its scene), else the nominal one."""
     if sup.is_sim:
-        try:
-            from softhand_services.sim_board.scene import load_scene
-
-            sc = load_scene(sup.cfg.resolve(sup.cfg.sim.scene))
-            return float(sc.fingers[finger].length_mm), f"scene file {sc.source}"
-        except Exception as e:  # scene not readable: the nominal length
-            return FINGER_LENGTH_MM, f"nominal ({type(e).__name__}: {e})"
+        v = sup.sim_status(f"finger{finger}_length_mm")
+        if isinstance(v, (int, float)) and v > 0:
+            return float(v), "the sim-board's scene (its status)"
+        return FINGER_LENGTH_MM, "nominal (the sim-board did not report its finger length)"
     return FINGER_LENGTH_MM, "nominal"
 
 
