@@ -39,6 +39,7 @@ from softhand.topics import TOPICS
 
 from .inputs import SimInputs
 from .physics import Hand
+from .pty import publish_link
 from .scene import Scene
 
 log = logging.getLogger("sim-board")
@@ -102,17 +103,6 @@ def valve_pins_arg(cfg: HandConfig) -> str:
         port, bit = MEGA_PINS[pin]
         pins.append(f"{port}{bit}")
     return ",".join(pins)
-
-
-def publish_link(link: Path, target: str) -> None:
-    link.parent.mkdir(parents=True, exist_ok=True)
-    tmp = link.with_name(f".{link.name}.{os.getpid()}.tmp")
-    try:
-        tmp.unlink()
-    except FileNotFoundError:
-        pass
-    os.symlink(target, tmp)
-    os.replace(tmp, link)  # atomic, as the Python board's Pty
 
 
 def _pdeathsig() -> None:

@@ -22,7 +22,6 @@ import math
 import os
 import select
 import time
-import tty
 from pathlib import Path
 
 from softhand import protocol as P
@@ -35,6 +34,7 @@ from softhand.topics import TOPICS
 from . import limits as board_limits
 from .inputs import SimInputs
 from .physics import Hand
+from .pty import Pty
 from .scene import DEFAULT_PROFILE, Scene, load_scene
 
 log = logging.getLogger("sim-board")
@@ -56,37 +56,6 @@ def pwm_applied(duty: int) -> int:
     ticks high of 256, reported back as round(s * 10000 / 256) (deploy/firmware/src/hw.c pwm_set)."""
     s = (duty * PWM_STEPS + 5000) // 10000
     return (s * 10000 + PWM_STEPS // 2) // PWM_STEPS
-
-
-class Pty:
-    """A raw pseudo-terminal whose slave path is published as a symlink."""
-
-    def __init__(self, link: Path):
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        os.set_blocking(self.master, False)
-        self.path = os.ttyname(self.slave)
-        self.link = link
-        link.parent.mkdir(parents=True, exist_ok=True)
-        tmp = link.with_name(f".{link.name}.{os.getpid()}.tmp")
-        try:
-            tmp.unlink()
-        except FileNotFoundError:
-            pass
-        os.symlink(self.path, tmp)
-        os.replace(tmp, link)  # atomic: a reader sees the old link or the new one
-
-    def close(self) -> None:
-        try:
-            if os.readlink(self.link) == self.path:
-                self.link.unlink()
-        except OSError:
-            pass
-        for fd in (self.master, self.slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
 
 class SimBoard:

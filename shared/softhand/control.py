@@ -2,7 +2,7 @@
 
 `FingerLogic` is the mode machine of one finger (idle, duty, approach, force,
 reset), command validation against the hand limits, and the controller's safety
-rules (DESIGN.md section 4). It takes a time `now` (monotonic seconds) on every call,
+rules (docs/control.md, "Validation and safety"). It takes a time `now` (monotonic seconds) on every call,
 so tests drive it with a fake clock. docs/control.md describes the design.
 The PI law it runs is in pi_law.py (re-exported here).
 """
