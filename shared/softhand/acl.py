@@ -7,11 +7,12 @@ import os
 from dataclasses import dataclass
 
 from .contract import FINGERS
+from .topics import CLIENT, TOPICS
 
 IDENTITY_ENV = "SOFTHAND_IDENTITY"
 
 # One row per identity: the key expressions (below `softhand/<hand>/`) it may PUT, and whether it
-# may declare liveliness tokens / queryables. Every identity may subscribe and query. Anything not
+# may declare liveliness tokens / queryables, derived from the topic table's publishers. Every identity may subscribe and query. Anything not
 # listed is denied (default deny). `router` forwards what it accepted itself, so its peers trust it.
 PREFIX = "softhand/*"
 
@@ -24,25 +25,47 @@ class Grant:
     doc: str = ""
 
 
+#: publishers of the topic table that run under another identity's certificate (CLIENT: the CLI, scripts)
+PUBLISHER_IDENTITY = {"supervisor": "operator", CLIENT: "operator", "replay": "board-io"}
+DOCS = {
+    "board-io": "the only writer of sensor frames and board status",
+    "force-estimator": "the only writer of contact-force states",
+    "sim-board": "the simulator's ground truth",
+    "operator": "the supervisor and the CLI: commands and scenes",
+    "recorder": "records everything, commands nothing",
+    **{f"finger-controller-{i}": f"the only writer of finger {i}'s valve duty" for i in FINGERS},
+}
+
+
+def _topic_grants(publisher: str, pattern: str) -> list[tuple[str, str]]:
+    """(identity, key below softhand/<hand>/) of one publisher of a topic: per finger for a controller."""
+    if "{finger}" in publisher:
+        return [(publisher.format(finger=i), pattern.format(finger=i)) for i in FINGERS]
+    return [(PUBLISHER_IDENTITY.get(publisher, publisher), pattern.format(finger="*"))]
+
+
 def _acl_table() -> dict[str, Grant]:
+    """Who may put (or answer) what: the topic table's publishers (softhand.topics), each service its own status."""
     own = ("status/**",)  # every service publishes its own ServiceStatus
-    t = {
-        "router": Grant(puts=("**",), queryable=("**",), doc="forwards what its own ACL accepted"),
-        "board-io": Grant(puts=("board/*",) + own, doc="the only writer of sensor frames and board status"),
-        "force-estimator": Grant(puts=("finger/*/state",) + own, queryable=("calibration/*",),
-                                 doc="the only writer of contact-force states"),
-        "sim-board": Grant(puts=("sim/truth",) + own, doc="the simulator's ground truth"),
-        "operator": Grant(puts=("finger/*/cmd", "sim/scene", "sim/action") + own,
-                          doc="the supervisor and the CLI: commands and scenes"),
-        "recorder": Grant(puts=own, doc="records everything, commands nothing"),
-        "viewer": Grant(puts=(), liveliness=False, doc="dashboards, the launcher's watch: read only"),
-        # test-only: its certificate is made only by ensure_credentials(harness=True) (tests, benchmarks)
-        "harness": Grant(puts=("**",), queryable=("**",), doc="tests that impersonate a service; never made by `up`"),
-    }
-    for i in FINGERS:
-        t[f"finger-controller-{i}"] = Grant(puts=(f"finger/{i}/duty", f"finger/{i}/control") + own,
-                                            queryable=(f"finger/{i}/cmd",),  # command verdicts (CmdVerdict)
-                                            doc=f"the only writer of finger {i}'s valve duty")
+    puts: dict[str, list[str]] = {}
+    answers: dict[str, list[str]] = {}
+    for topic in TOPICS.all():
+        if "{service}" in topic.pattern:  # status/<service>, alive/<service>: `own` and Grant.liveliness
+            continue
+        for pub in topic.publishers:
+            for ident, key in _topic_grants(pub, topic.pattern):
+                got = (answers if topic.queryable else puts).setdefault(ident, [])
+                if key not in got:
+                    got.append(key)
+    unknown = (set(puts) | set(answers)) - set(DOCS)
+    if unknown:
+        raise ValueError(f"topic publishers without a bus identity: {sorted(unknown)}")
+    t = {"router": Grant(puts=("**",), queryable=("**",), doc="forwards what its own ACL accepted")}
+    t.update({ident: Grant(puts=(*puts.get(ident, ()), *own), queryable=tuple(answers.get(ident, ())), doc=doc)
+              for ident, doc in DOCS.items()})
+    t["viewer"] = Grant(puts=(), liveliness=False, doc="dashboards, the launcher's watch: read only")
+    # test-only: its certificate is made only by ensure_credentials(harness=True) (tests, benchmarks)
+    t["harness"] = Grant(puts=("**",), queryable=("**",), doc="tests that impersonate a service; never made by `up`")
     return t
 
 

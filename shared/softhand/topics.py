@@ -109,8 +109,8 @@ class Topics:
     finger_cmd: Topic[FingerCmd] = Topic(
         "finger_cmd", "finger/{finger}/cmd", FingerCmd, COMMAND, ("supervisor", CLIENT), "on demand")
     finger_duty: Topic[FingerDuty] = Topic(
-        "finger_duty", "finger/{finger}/duty", FingerDuty, REALTIME, ("finger-controller-{finger}", CLIENT),
-        "every control step (a client only when no controller runs)")
+        "finger_duty", "finger/{finger}/duty", FingerDuty, REALTIME, ("finger-controller-{finger}",),
+        "every control step (on an insecure bus a client may, when no controller runs)")
     finger_control: Topic[FingerControl] = Topic(
         "finger_control", "finger/{finger}/control", FingerControl, REALTIME, ("finger-controller-{finger}",),
         "every control step, at most 100 Hz (at once on a change of mode, contact, fault, event or command verdict)")

@@ -90,7 +90,7 @@ def test_acl_table_is_least_privilege():
     assert _allowed_puts("viewer") == []
     assert _allowed_puts("finger-controller-2") == ["softhand/*/finger/2/duty", "softhand/*/finger/2/control",
                                                     "softhand/*/status/**"]
-    assert "softhand/*/board/*" in _allowed_puts("board-io")
+    assert _allowed_puts("board-io") == ["softhand/*/board/sensors", "softhand/*/board/status", "softhand/*/status/**"]
     assert "softhand/*/finger/*/state" in _allowed_puts("force-estimator")
     assert "softhand/*/sim/truth" in _allowed_puts("sim-board")
     assert {"softhand/*/finger/*/cmd", "softhand/*/sim/scene", "softhand/*/sim/action"} <= set(_allowed_puts("operator"))
@@ -102,6 +102,23 @@ def test_acl_table_is_least_privilege():
             assert not (k.endswith("/duty") and ident != f"finger-controller-{k.split('/')[3]}"), (ident, k)
             assert not (k.endswith("/cmd") and ident != "operator"), (ident, k)
             assert not (k.startswith("softhand/*/board") and ident != "board-io"), (ident, k)
+
+
+def test_acl_puts_are_the_topic_tables_publishers():
+    """The ACL is derived from softhand.topics: every topic's publishers may put it, nobody else (router/harness
+    aside), so a topic added to the table is guarded without a second list."""
+    from softhand.acl import PUBLISHER_IDENTITY
+    from softhand.topics import TOPICS
+
+    for t in TOPICS.all():
+        if "{service}" in t.pattern or t.queryable:
+            continue
+        for i in (1, 2, 3):
+            key = "softhand/*/" + t.pattern.format(finger=i if "{finger}" in t.pattern else "*")
+            allowed = {ident for ident in S.ACL_TABLE if ident not in ("router", "harness")
+                       and any(k == key or k == "softhand/*/" + t.pattern.format(finger="*") for k in _allowed_puts(ident))}
+            want = {p.format(finger=i) if "{finger}" in p else PUBLISHER_IDENTITY.get(p, p) for p in t.publishers}
+            assert allowed == want, (t.name, i, allowed, want)
 
 
 def test_endpoint_rules(monkeypatch):
