@@ -18,11 +18,11 @@ import threading
 import time
 from pathlib import Path
 
+from softhand.bus import typed_subscriber
 from softhand.config import DEPLOY_DIR, REPO_ROOT
 from softhand.contract import (
     FINGERS,
     BoardStatus,
-    ContractError,
     FingerCmd,
     FingerControl,
     FingerDuty,
@@ -32,6 +32,7 @@ from softhand.contract import (
     SimScene,
     SimTruth,
 )
+from softhand.topics import TOPICS
 
 REPO = REPO_ROOT
 SIM_HAND = DEPLOY_DIR / "hands" / "sim.toml"
@@ -141,40 +142,25 @@ class Observer:
         self.decode_errors = 0
         self.pubs_cmd = {i: session.declare_publisher(self.k.cmd(i)) for i in FINGERS}
         self.pub_scene = session.declare_publisher(self.k.sim_scene)
-        p = self.k.prefix
-        self._subs = [
-            session.declare_subscriber(self.k.sim_truth, self._on_truth),
-            session.declare_subscriber(f"{p}/finger/*/state", self._on_state),
-            session.declare_subscriber(f"{p}/finger/*/duty", self._on_duty),
-            session.declare_subscriber(f"{p}/finger/*/control", self._on_control),
-            session.declare_subscriber(f"{p}/status/*", self._on_status),
-            session.declare_subscriber(self.k.board_status, self._on_board_status),
-        ]
+        self._subs = [typed_subscriber(session, topic, hand_id, cb, self._bad) for topic, cb in (
+            (TOPICS.sim_truth, self._on_truth), (TOPICS.finger_state, self._on_state),
+            (TOPICS.finger_duty, self._on_duty), (TOPICS.finger_control, self._on_control),
+            (TOPICS.status, self._on_status), (TOPICS.board_status, self._on_board_status))]
         self._scene_id = 100
 
     # ------------------------------------------------------------ callbacks
-    def _decode(self, cls, sample):
-        """The message, or None (counted in decode_errors) for a payload the contract rejects."""
-        try:
-            return cls.decode(sample.payload.to_bytes())
-        except ContractError:
-            self.decode_errors += 1
-            return None
+    def _bad(self, _key: str, _err: Exception) -> None:
+        """A payload the contract rejects (garbage injected by a flood test lands here): counted."""
+        self.decode_errors += 1
 
-    def _on_truth(self, sample):
-        m = self._decode(SimTruth, sample)
-        if m is None:
-            return
+    def _on_truth(self, m: SimTruth) -> None:
         with self.lock:
             self.truth.append((time.monotonic(), m))
             for j in range(3):
                 if m.duty_pct[j] > self.max_truth_duty[j]:
                     self.max_truth_duty[j] = m.duty_pct[j]
 
-    def _on_state(self, sample):
-        m = self._decode(FingerState, sample)  # garbage injected by a flood test lands here too
-        if m is None:
-            return
+    def _on_state(self, m: FingerState) -> None:
         i = m.finger
         now = time.monotonic()
         with self.lock:
@@ -189,10 +175,7 @@ class Observer:
             self.last_state_t[i] = now
             self.state_times[i].append(now)
 
-    def _on_duty(self, sample):
-        m = self._decode(FingerDuty, sample)
-        if m is None:
-            return
+    def _on_duty(self, m: FingerDuty) -> None:
         i = m.finger
         with self.lock:
             self.n_duties[i] += 1
@@ -203,24 +186,15 @@ class Observer:
                 if last is None or m.seq > last:
                     self._last_duty_seq[i] = m.seq
 
-    def _on_control(self, sample):
-        m = self._decode(FingerControl, sample)
-        if m is None:
-            return
+    def _on_control(self, m: FingerControl) -> None:
         with self.lock:
             self.control[m.finger].append((time.monotonic(), m))
 
-    def _on_status(self, sample):
-        m = self._decode(ServiceStatus, sample)
-        if m is None:
-            return
+    def _on_status(self, m: ServiceStatus) -> None:
         with self.lock:
             self.status[m.service] = m
 
-    def _on_board_status(self, sample):
-        m = self._decode(BoardStatus, sample)
-        if m is None:
-            return
+    def _on_board_status(self, m: BoardStatus) -> None:
         with self.lock:
             self.board_status = m
             self.board_status_hist.append((time.monotonic(), m))
