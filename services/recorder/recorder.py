@@ -162,7 +162,7 @@ class Recorder:
                 self.live_close_pending |= th.is_alive()
 
     def _send_properties(self) -> None:
-        """The experiment's config and metrics as recording properties (from its results.json, if any).
+        """The experiment's options, config and metrics as recording properties (from its results.json, if any).
 
         The supervisor writes results.json before it stops the recorder, so at this point the
         file holds the final metrics; a run that crashed leaves the partial ones.
@@ -177,6 +177,7 @@ class Recorder:
             return
         props = {"experiment": {k: doc.get(k) for k in ("experiment", "complete", "seed", "started", "finished",
                                                         "wall_time_s", "error")},
+                 "args": doc.get("args") or {},  # the experiment's typed config (docs/decisions/0020)
                  "config": doc.get("config") or {}, "metrics": doc.get("metrics") or {},
                  "hand_ran": doc.get("hand_ran") or {}}
         for name, d in props.items():

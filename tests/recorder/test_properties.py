@@ -29,6 +29,7 @@ def properties(path) -> dict[str, dict]:
 def test_config_and_metrics_are_recording_properties(stack_factory, bus, tmp_path):
     res = tmp_path / "results.json"
     res.write_text(json.dumps({"experiment": "contact-switch", "complete": True, "seed": 7,
+                               "args": {"reps": 2, "finger": 3, "sim": True},
                                "config": {"rates": {"sensor_hz": 60, "control_hz": 60.0}, "hand": {"id": "x"}},
                                "metrics": {"overshoot_n": 0.25, "settle_s": [0.5, 0.75], "law": "positional-pct"},
                                "hand_ran": {"board_sensor_rate_hz": 60}}))
@@ -43,3 +44,4 @@ def test_config_and_metrics_are_recording_properties(stack_factory, bus, tmp_pat
     assert p["metrics"]["law"] == "positional-pct"
     assert p["experiment"]["experiment"] == "contact-switch" and p["experiment"]["seed"] == 7
     assert p["hand_ran"]["board_sensor_rate_hz"] == 60
+    assert p["args"]["reps"] == 2 and p["args"]["finger"] == 3  # the experiment's typed config
