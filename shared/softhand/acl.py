@@ -107,7 +107,7 @@ def acl_config() -> dict:
                                       "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"],
          "flows": ["egress"], "permission": "allow", "key_exprs": ["**"]},
     ]
-    subjects = [{"id": "any-cert"}]  # every link is mTLS: the CA vouches for each peer
+    subjects: list[dict] = [{"id": "any-cert"}]  # every link is mTLS: the CA vouches for each peer
     policies = [{"rules": ["read", "egress"], "subjects": ["any-cert"]}]
     for ident, g in ACL_TABLE.items():
         sid = f"cn-{ident}"
