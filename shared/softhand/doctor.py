@@ -96,7 +96,7 @@ def _serial(cfg) -> tuple[list[Check], bool]:
 def _hello(cfg, board_io_alive: bool) -> Check:
     if board_io_alive:
         return Check("firmware HELLO", "skip", "board-io holds the port (its board/status is checked below)")
-    from softhand_services.board_io.hardware import BoardHardware
+    from softhand.hardware import BoardHardware
 
     hw = BoardHardware(cfg.serial.port, cfg.serial.baud, cfg.hand.n_fingers, cfg.rates.sensor_hz,
                        cfg.serial.hello_timeout_s)
@@ -139,7 +139,7 @@ def _bus(args, cfg) -> tuple[list[Check], bool]:
     from .hand import Hand, HandError
 
     try:
-        hand = Hand(args.endpoint, cfg.hand.id, zenoh_config=getattr(args, "zenoh_config", None),
+        hand = Hand(args.endpoint, cfg.hand.id, zenoh_config=args.zenoh_config,
                     connect_timeout_s=args.timeout)
     except HandError as e:
         return [Check("zenoh link", "FAIL", str(e), "start the hand: softhand up (or systemctl start softhand.target)")
