@@ -35,6 +35,7 @@ import bench_common as bc  # this script's folder (its own credentials folder)
 from softhand import security
 
 PING, PONG = "softhand/hb/finger/1/duty", "softhand/hb/board/sensors"
+SEEN: dict[str, list] = {}  # per variant: what pong received, and how much of it in shared memory
 VARIANTS = ("peer-tls", "client-tls", "peer-tcp", "client-tcp", "peer-unix", "client-unix", "peer-tls-shm",
             "peer-tcp-shm")
 
@@ -89,10 +90,17 @@ def role_main(role: str, args: dict) -> None:
     s = zenoh.open(cfg)
     pub = s.declare_publisher(PONG, express=True, priority=zenoh.Priority.REAL_TIME,
                               congestion_control=zenoh.CongestionControl.DROP)
-    s.declare_subscriber(PING, lambda x: pub.put(x.payload))  # zero copy when it is in shared memory
+    seen = {"n": 0, "shm": 0}
+
+    def echo(x):
+        seen["n"] += 1
+        seen["shm"] += x.payload.as_shm() is not None  # did it really arrive in shared memory?
+        pub.put(x.payload)  # zero copy when it is in shared memory
+    s.declare_subscriber(PING, echo)
     print("ready", flush=True)
     sys.stdin.read()
     s.close()
+    print(json.dumps(seen), flush=True)
 
 
 def ping(args: dict, n: int, size: int) -> list[float]:
@@ -176,10 +184,14 @@ def one(variant: str, n: int, size: int, tmp: str) -> list[float]:
         for p in reversed(procs):
             p.stdin.close()
             try:
+                tail = p.stdout.read()
                 p.wait(10)
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+                tail = ""
+            if tail.strip().startswith("{"):
+                SEEN.setdefault(variant, []).append(json.loads(tail.strip().splitlines()[-1]))
 
 
 def main() -> int:
@@ -225,14 +237,16 @@ def main() -> int:
             rows.append({"what": v, "n": 0, "note": errors.get(v, "no samples")})
             continue
         r = {"n": int(x.size), **{f"p{q}_us": round(float(np.percentile(x, q)), 1) for q in (50, 90, 99)},
-             "loadavg": loads[v]}
+             "loadavg": loads[v], "pong_received": sum(d["n"] for d in SEEN.get(v, [])),
+             "pong_in_shm": sum(d["shm"] for d in SEEN.get(v, []))}
         base = base or (v, r)
         r["p50_vs_first"] = round(r["p50_us"] / base[1]["p50_us"], 3)
         res["variants"][v] = r
         rows.append({"what": v, **r, "load": f"{min(loads[v]):g}-{max(loads[v]):g}"})
     print(f"\none hop round trip ({a.size} B), pooled over {a.repeat} alternations; ratio against {base[0] if base else '-'}")
     print(bc.table(rows, [("what", "variant"), ("n", "n"), ("p50_us", "p50 µs"), ("p90_us", "p90 µs"),
-                          ("p99_us", "p99 µs"), ("p50_vs_first", "p50 ratio"), ("load", "load avg"), ("note", "note")]))
+                          ("p99_us", "p99 µs"), ("p50_vs_first", "p50 ratio"), ("pong_in_shm", "in shm"),
+                          ("load", "load avg"), ("note", "note")]))
     path = bc.write_json(bc.RESULTS / f"transport-{a.label}.json", res)
     print(f"\nwrote {path}")
     return 0

@@ -27,10 +27,10 @@ from softhand import protocol as p
 from softhand import realtime
 from softhand.bus import LatencyLog, Node
 from softhand.contract import FINGERS, BoardStatus, FingerCmd, FingerDuty, SensorFrame
+from softhand.hardware import LINK_ERRORS, BoardHardware, LinkError, SeqUnwrapper, resolve_port
 from softhand.sensors import pressure_adc_to_kpa
 from softhand.topics import TOPICS
 
-from .hardware import LINK_ERRORS, BoardHardware, LinkError, SeqUnwrapper, resolve_port
 from .state import DutyTable, LatencyStats
 
 log = logging.getLogger("board-io")
@@ -412,6 +412,6 @@ def main(args) -> int:
 
     cfg = hand_config(args)
     rt = realtime.apply_scheduling(cfg.realtime)  # before the session: Zenoh's threads inherit it
-    svc = BoardIo(cfg, args.endpoint, getattr(args, "port", None), getattr(args, "zenoh_config", None))
+    svc = BoardIo(cfg, args.endpoint, args.port, args.zenoh_config)
     svc.node.info.update(rt)
     return svc.run()

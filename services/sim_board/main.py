@@ -22,7 +22,6 @@ import math
 import os
 import select
 import time
-import tty
 from pathlib import Path
 
 from softhand import protocol as P
@@ -35,6 +34,7 @@ from softhand.topics import TOPICS
 from . import limits as board_limits
 from .inputs import SimInputs
 from .physics import Hand
+from .pty import Pty
 from .scene import DEFAULT_PROFILE, Scene, load_scene
 
 log = logging.getLogger("sim-board")
@@ -56,37 +56,6 @@ def pwm_applied(duty: int) -> int:
     ticks high of 256, reported back as round(s * 10000 / 256) (deploy/firmware/src/hw.c pwm_set)."""
     s = (duty * PWM_STEPS + 5000) // 10000
     return (s * 10000 + PWM_STEPS // 2) // PWM_STEPS
-
-
-class Pty:
-    """A raw pseudo-terminal whose slave path is published as a symlink."""
-
-    def __init__(self, link: Path):
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        os.set_blocking(self.master, False)
-        self.path = os.ttyname(self.slave)
-        self.link = link
-        link.parent.mkdir(parents=True, exist_ok=True)
-        tmp = link.with_name(f".{link.name}.{os.getpid()}.tmp")
-        try:
-            tmp.unlink()
-        except FileNotFoundError:
-            pass
-        os.symlink(self.path, tmp)
-        os.replace(tmp, link)  # atomic: a reader sees the old link or the new one
-
-    def close(self) -> None:
-        try:
-            if os.readlink(self.link) == self.path:
-                self.link.unlink()
-        except OSError:
-            pass
-        for fd in (self.master, self.slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
 
 class SimBoard:
@@ -342,14 +311,14 @@ def main(args) -> int:
     from softhand.cli import hand_config
 
     cfg = hand_config(args)
-    seed = getattr(args, "seed", None)
+    seed = args.seed
     seed = cfg.sim.seed if seed is None else int(seed)
-    scene_file = getattr(args, "scene", None) or cfg.resolve(cfg.sim.scene)
-    profile = getattr(args, "sim_profile", None) or DEFAULT_PROFILE
+    scene_file = args.scene or cfg.resolve(cfg.sim.scene)
+    profile = args.sim_profile or DEFAULT_PROFILE
     scene = load_scene(scene_file, profile)  # ConfigError: the CLI prints it and exits 2
     link = sim_pty_link(cfg.hand.id, args.endpoint)
-    kind = getattr(args, "board", None) or "python"
-    node = Node("sim-board", cfg.hand.id, args.endpoint, getattr(args, "zenoh_config", None))
+    kind = args.board
+    node = Node("sim-board", cfg.hand.id, args.endpoint, args.zenoh_config)
     board = None
     try:
         if kind == "firmware":  # the real firmware in simavr, the same physics on its pins
@@ -362,7 +331,8 @@ def main(args) -> int:
             board = SimBoard(cfg, scene, seed, link, node)
             log.info("pty %s -> %s; seed %d, scene %s (profile %s), physics %.0f Hz, sensors %d Hz",
                      link, board.pty.path, seed, scene_file, profile, board.hz, board.sensor_rate)
-        node.info.update(seed=seed, scene=str(scene_file), board=kind, sim_profile=profile)
+        node.info.update(seed=seed, scene=str(scene_file), board=kind, sim_profile=profile,
+                         **{f"finger{i}_length_mm": float(f.length_mm) for i, f in scene.fingers.items()})
         while not node.stop:
             board.poll()
         log.info("stopping (signal %s): venting", node.stop.signum)
