@@ -6,6 +6,8 @@ Per finger and per frame (docs/estimation.md):
   2. the bend and the measured force are low-pass filtered with the SAME filter
      (so they carry the same delay and the subtraction stays aligned in time);
   3. F_i = model(bend_filtered), clamped to the measured bend range (0 without a model);
+     any family of softhand.force_models (the paper's polynomial, branches, conductance domain,
+     per-part correction), with F_m re-zeroed while the finger is open and idle;
   4. F_c_raw = F_m_filtered - F_i;  F_c = max(F_c_raw, 0);
   5. contact flag with hysteresis on F_c.
 `saturated` comes from the raw (unfiltered) FSR sample of this frame.
@@ -21,7 +23,7 @@ import numpy as np
 
 from softhand.contract import FINGERS, CalibrationModel, FingerState, SensorFrame
 from softhand.filters import ContactDetector, FrameClock, make_filter
-from softhand.fitting import Predictor
+from softhand.force_models import ModelEvaluator
 
 LUT_SIZE = 1024  # the contract carries 10-bit ADC counts (0..1023)
 
@@ -70,7 +72,7 @@ def build_luts(fcfg, fsr_fn: Callable | None = None, flex_fn: Callable | None = 
 
 
 class FingerChannel:
-    """State of one finger: tables, filters, contact detector, model."""
+    """State of one finger: tables, filters, contact detector, model (any family), re-zero."""
 
     def __init__(self, finger: int, fcfg, est, sample_hz: float, fsr_fn=None, flex_fn=None):
         self.finger = finger
@@ -78,42 +80,97 @@ class FingerChannel:
         self.force_filter = make_filter(est, sample_hz)
         self.bend_filter = make_filter(est, sample_hz)
         self.detector = ContactDetector(est.contact_on_n, est.contact_off_n)
-        self.predictor: Predictor | None = None  # swapped atomically by set_model
+        self.contact_on_n = float(est.contact_on_n)
+        self.predictor: ModelEvaluator | None = None  # swapped atomically by set_model / at idle
+        self.pending: ModelEvaluator | None = None  # a new model waiting for the finger to be open and idle
+        self.rezero_s = float(getattr(est, "rezero_s", 0.0))
+        self.rezero_bend_deg = float(getattr(est, "rezero_bend_deg", 3.0))
+        self.rezero_max_n = float(getattr(est, "rezero_max_n", 0.1))
+        self.zero_n = 0.0  # free-space offset of F_m, re-zeroed while open and idle
+        self.idle_s = 0.0  # how long the finger has been open and out of contact
+        self.swaps = 0
+        self._contact = False
 
     @property
     def model(self) -> CalibrationModel | None:
         p = self.predictor
         return None if p is None else p.model
 
-    def set_model(self, model: CalibrationModel | None) -> None:
-        self.predictor = None if model is None else Predictor(model)
+    @property
+    def pending_model(self) -> CalibrationModel | None:
+        p = self.pending
+        return None if p is None else p.model
+
+    def set_model(self, model: CalibrationModel | None, now: bool = False) -> None:
+        """Use `model` from the next frame, or, when a model is in use and `now` is false, from the
+        first frame at which the finger is open and idle (never mid-grasp: issue 15.3)."""
+        ev = None if model is None else ModelEvaluator(model, self.contact_on_n)
+        if now or self.predictor is None or ev is None:
+            self.predictor, self.pending = ev, None
+        else:
+            self.pending = ev
+
+    def is_idle(self, bend: float) -> bool:
+        """Open and out of contact: the bend near the calibrated minimum and no contact flag."""
+        p = self.predictor
+        lo = p.lo if p is not None else 0.0
+        return (not self._contact) and bend <= lo + self.rezero_bend_deg
 
     def step(self, seq: int, t_ns: int, flex_adc: int, fsr_adc: int, dt_s: float) -> FingerState:
         # filters can leave -2e-16 after a step to zero: clamp into the contract's ranges
         f_m = min(max(self.force_filter.update(self.force_lut[fsr_adc], dt_s), 0.0), 1000.0)
         bend = min(max(self.bend_filter.update(self.bend_lut[flex_adc], dt_s), -360.0), 360.0)
+        idle = self.is_idle(bend)
+        if idle and self.pending is not None:
+            self.predictor, self.pending = self.pending, None
+            self.zero_n = 0.0
+            self.swaps += 1
         p = self.predictor
         if p is None:
-            f_i, degree = 0.0, -1
+            f_i, degree, raw = 0.0, -1, f_m
         else:
-            f_i, degree = p(bend), p.degree
-            if not math.isfinite(f_i):
-                f_i = 0.0
-            elif f_i > 1000.0:
-                f_i = 1000.0
-            elif f_i < -1000.0:
-                f_i = -1000.0
-        raw = f_m - f_i
-        if raw > 1000.0:
-            raw = 1000.0
-        elif raw < -1000.0:
-            raw = -1000.0
+            degree = p.degree
+            f_adj = f_m - self.zero_n
+            f_i, raw = p(f_adj if f_adj > 0.0 else 0.0, bend, dt_s)
+            f_i += f_m - f_adj  # report F_m - F_c_raw, the re-zero offset included
+            if self.rezero_s > 0.0:
+                self._rezero(idle, f_m, p, bend, dt_s)
+            if not math.isfinite(f_i) or not math.isfinite(raw):
+                f_i, raw = 0.0, f_m
+        f_i = 1000.0 if f_i > 1000.0 else -1000.0 if f_i < -1000.0 else f_i
+        raw = 1000.0 if raw > 1000.0 else -1000.0 if raw < -1000.0 else raw
         f_c = raw if raw > 0.0 else 0.0
+        self._contact = self.detector.update(f_c)
         return FingerState(
             finger=self.finger, seq=seq, t_ns=t_ns, bend_deg=bend, force_measured_n=f_m,
             force_internal_n=f_i, force_contact_n=f_c, force_contact_raw_n=raw,
-            contact=self.detector.update(f_c), saturated=self.sat_lut[fsr_adc], model_degree=degree,
+            contact=self._contact, saturated=self.sat_lut[fsr_adc], model_degree=degree,
         )
+
+    def _rezero(self, idle: bool, f_m: float, p: ModelEvaluator, bend: float, dt_s: float) -> None:
+        """While open and idle for rezero_s, F_m's free-space offset follows F_m - F_i(bend) (EMA, rezero_s),
+        within 0..rezero_max_n; it is subtracted from F_m in every frame (drift of the strip's zero)."""
+        if not idle:
+            self.idle_s = 0.0
+            return
+        self.idle_s += dt_s
+        if self.idle_s < self.rezero_s:
+            return
+        unl = p.tracker.unloading if p.tracker is not None else False
+        resid = f_m - free_space_force(p, bend, unl)
+        a = dt_s / self.rezero_s if dt_s < self.rezero_s else 1.0
+        z = self.zero_n + a * (resid - self.zero_n)
+        # only upward: F_m cannot read below 0 (an open FSR), so a negative residual is the clamp, not drift
+        m = self.rezero_max_n
+        self.zero_n = m if z > m else 0.0 if z < 0.0 else z
+
+
+def free_space_force(p: ModelEvaluator, bend: float, unloading: bool) -> float:
+    """The F_m the model expects in free space at this bend (N)."""
+    d = p.internal_domain(bend, unloading)
+    if p.beta == 1.0:
+        return d
+    return d ** p.inv_beta if d > 0.0 else 0.0
 
 
 class Estimator:
@@ -129,8 +186,8 @@ class Estimator:
         self.filter_description = ch.force_filter.describe()
         self.filter_delay_s = ch.force_filter.delay_s
 
-    def set_model(self, finger: int, model: CalibrationModel | None) -> None:
-        self.channels[finger].set_model(model)
+    def set_model(self, finger: int, model: CalibrationModel | None, now: bool = False) -> None:
+        self.channels[finger].set_model(model, now)
 
     def model(self, finger: int) -> CalibrationModel | None:
         return self.channels[finger].model

@@ -7,8 +7,9 @@ The work runs in the subscriber callback (no queue, no extra hop): about
 tens of microseconds per frame, far below a 1 kHz period.
 
 Models: config.calibration_path(i) (default <calibration_dir>/finger<i>.json),
-loaded at start and polled every 0.5 s by the main thread; a new file is used
-from the next frame on, a bad one is reported and the previous model kept.
+loaded at start and polled every 0.5 s by the main thread; a new file that passes
+the quality gates is used from the first frame at which that finger is open and
+idle (never mid-grasp), a bad or rejected one is reported and the previous model kept.
 `calibration/<i>` answers a query with CalibrationModel.encode() of the model
 in use, or, when the finger has no model, with an error reply (reply.err)
 whose payload is a UTF-8 text saying so.
@@ -24,6 +25,8 @@ import zenoh
 from softhand.bus import LatencyLog, Node, decoder
 from softhand.contract import FINGERS
 from softhand.topics import TOPICS
+
+from softhand.force_models import Gates
 
 from .core import Estimator
 from .models import ModelWatcher
@@ -41,7 +44,7 @@ class ForceEstimatorService:
         self.est = estimator or Estimator(cfg)
         self.keys = node.keys
         self.paths = {i: cfg.calibration_path(i) for i in FINGERS}
-        self.watcher = ModelWatcher(self.paths, self.est.set_model)
+        self.watcher = ModelWatcher(self.paths, self.est.set_model, Gates.from_config(cfg.estimator))
         self._no_model_warned: dict[int, float] = {}
         self._t_sum_ns = 0
         self._t_max_ns = 0
@@ -127,12 +130,18 @@ class ForceEstimatorService:
         for i, slot in self.watcher.slots.items():
             m = self.est.model(i)
             node.info[f"finger{i}_model"] = "none" if m is None else f"degree {m.degree}"
+            node.info[f"finger{i}_model_family"] = "none" if m is None else m.family_name
+            pend = self.est.channels[i].pending_model
+            node.info[f"finger{i}_model_pending"] = "" if pend is None else \
+                f"{pend.family_name} degree {pend.degree}: waits for the finger to be open and idle"
             node.info[f"finger{i}_model_file"] = f"{slot.file_state}: {slot.path}"[:1024]
             node.info[f"finger{i}_model_error"] = slot.error[:1024]
             node.info[f"finger{i}_model_r2"] = float(m.r2) if m is not None else -1.0
             node.counters[f"finger{i}_model_degree"] = -1 if m is None else m.degree
         node.counters["model_loads"] = sum(s.loads for s in self.watcher.slots.values())
         node.counters["model_errors"] = sum(s.errors for s in self.watcher.slots.values())
+        node.counters["model_rejected"] = sum(s.rejected for s in self.watcher.slots.values())
+        node.counters["model_swaps"] = sum(ch.swaps for ch in self.est.channels.values())
         node.counters["irregular_dt"] = self.est.clock.irregular
         n = self._t_n
         if n:

@@ -1,7 +1,8 @@
 """Model files: load at start, poll their mtime off the hot path, swap in new models.
 
 A file is "changed" when its (mtime_ns, size, inode) differs from the last one
-seen; `save_model` writes through os.replace, so a new calibration always shows
+seen; a model that fails a quality gate (softhand.force_models.check_gates: R², samples,
+residual, internal-force bound) is refused like a bad file, with the gate named; `save_model` writes through os.replace, so a new calibration always shows
 up as a new inode even within one mtime tick. A bad file is reported (error
 string, log line, counter) and the model in use is kept; a file that disappears
 also keeps the model in use (restart the service to run without it).
@@ -17,6 +18,7 @@ from pathlib import Path
 
 from softhand.contract import CalibrationModel
 from softhand.fitting import ModelFileError, load_model
+from softhand.force_models import Gates, ModelRejected, require_gates
 
 log = logging.getLogger("force-estimator")
 
@@ -31,12 +33,15 @@ class ModelSlot:
     file_state: str = "missing"  # missing | ok | bad | gone (deleted after a model was loaded)
     loads: int = 0
     errors: int = 0
+    rejected: int = 0  # of the errors, models refused by a quality gate
 
 
 class ModelWatcher:
-    def __init__(self, paths: dict[int, Path], on_model: Callable[[int, CalibrationModel], None]):
+    def __init__(self, paths: dict[int, Path], on_model: Callable[[int, CalibrationModel], None],
+                 gates: Gates | None = None):
         self.slots = {i: ModelSlot(i, Path(p)) for i, p in paths.items()}
         self.on_model = on_model
+        self.gates = gates
 
     def poll(self) -> list[int]:
         """Check every file once; returns the fingers whose model changed."""
@@ -68,6 +73,12 @@ class ModelWatcher:
         slot.stamp = stamp
         try:
             model = load_model(slot.path, finger=slot.finger)
+            if self.gates is not None:
+                require_gates(model, self.gates, str(slot.path))
+        except ModelRejected as e:
+            slot.rejected += 1
+            self._bad(slot, str(e))
+            return False
         except ModelFileError as e:
             self._bad(slot, str(e))
             return False
@@ -76,8 +87,9 @@ class ModelWatcher:
         slot.file_state = "ok"
         slot.loads += 1
         self.on_model(slot.finger, model)
-        log.info("finger %d: loaded internal-force model from %s: degree %d, R2 %.4f, n %d, bend %.1f..%.1f deg",
-                 slot.finger, slot.path, model.degree, model.r2, model.n, model.bend_min_deg, model.bend_max_deg)
+        log.info("finger %d: loaded internal-force model from %s: family %s, degree %d, R2 %.4f, n %d, "
+                 "bend %.1f..%.1f deg (used once the finger is open and idle)", slot.finger, slot.path,
+                 model.family_name, model.degree, model.r2, model.n, model.bend_min_deg, model.bend_max_deg)
         return True
 
     def _bad(self, slot: ModelSlot, msg: str) -> None:

@@ -221,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pressure-kpa", type=float, default=60.0, metavar="KPA",
                    help="peak chamber pressure of each ramp in kPa (default: 60)")
     p.add_argument("--from-data", default=None, help="refit offline from a CSV of finger,bend_deg,force_measured_n")
+    p.add_argument("--scale", action="store_true",
+                   help="then press each finger on the (simulated or real) scale at a few forces and fit its "
+                        "per-part gain; the model family is chosen on held-out scale error (docs/estimation.md)")
 
     p = sub.add_parser("experiment", help="run one of the paper's experiments")
     _common(p)
@@ -234,6 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lanes", type=int, default=None,
                    help="all --sim: simulated hands running experiments side by side (default 2; 1 = one hand)")
     p.add_argument("--pressure-kpa", type=float, default=60.0, metavar="KPA", help="calibration: peak pressure in kPa")
+    p.add_argument("--scale", action="store_true", help="calibration: also fit per-part gains on the scale")
     p.add_argument("--distances", default=None, help="estimation-accuracy: mm, comma list")
     p.add_argument("--reference-n", type=float, default=2.0, metavar="N", help="estimation-accuracy: scale reading in N")
     p.add_argument("--objects", default=None, help="safe-grasp: comma list")

@@ -123,6 +123,19 @@ class EstimatorSection:
     contact_off_n: float = _f(0.08, 0.0, 100.0)
     calibration_dir: str = _f("../../var/calibration/sim")
     max_degree: int = _f(8, 0, 12)
+    # which family `softhand calibrate` installs: auto = the smallest held-out error (decision 0023)
+    model_family: str = _f("auto", choices=("auto", "paper", "branches", "conductance", "conductance-branches"))
+    # quality gates (issue 15.3): a model failing any is refused by calibrate and by the estimator
+    model_r2_min: float = _f(0.5, -1e9, 1.0)
+    model_min_samples: int = _f(50, 1, 2**31)
+    model_residual_max_n: float = _f(0.3, 0.0, 1e6)
+    model_internal_min_n: float = _f(-0.3, -1000.0, 0.0)  # an FSR reads >= 0: F_i far below 0 is unphysical
+    model_internal_max_n: float = _f(10.0, 0.0, 1000.0)  # the bent strip alone: well below the FSR's range
+    # re-zero in free space: the finger open (bend within rezero_bend_deg of the calibrated minimum) and no
+    # contact for rezero_s: the residual F_c_raw becomes the offset (0: off). Limited to +-rezero_max_n
+    rezero_s: float = _f(1.0, 0.0, 3600.0)
+    rezero_bend_deg: float = _f(3.0, 0.0, 90.0)
+    rezero_max_n: float = _f(0.1, 0.0, 10.0)
 
 
 #: how the `paper` profile reads eq. 5 (docs/decisions/0017): the output "added to the current duty"

@@ -100,6 +100,23 @@ class Law(StrEnum):
 LAWS = tuple(x.value for x in Law)
 
 
+class ModelFamily(StrEnum):
+    """Internal-force model families (docs/decisions/0023): the paper's polynomial and its extensions.
+
+    `paper`: F_c = F_m - P(bend). `branches`: a loading and an unloading polynomial, picked by the
+    bend's direction of travel (a play of `branch_deadband_deg`). `conductance*`: the same, subtracted
+    in the FSR's conductance domain F^beta (two contacts on one strip add conductances, not forces).
+    """
+
+    PAPER = "paper"
+    BRANCHES = "branches"
+    CONDUCTANCE = "conductance"
+    CONDUCTANCE_BRANCHES = "conductance-branches"
+
+
+MODEL_FAMILIES = tuple(x.value for x in ModelFamily)
+
+
 # ------------------------------------------------------------------- keys
 
 
@@ -345,6 +362,27 @@ class CalibrationModel(Message):
     bend_max_deg: Annotated[AngleDeg, "bend range of the data (upper, >= bend_min_deg)"]
     created_ns: Annotated[TimeNs, "when fitted"]
     source: Annotated[Text, "what data it was fitted from"] = ""
+    # issue 19 / decision 0023; absent (nil) in files written before: the paper's polynomial, no correction
+    family: Annotated[ModelFamily | None, "model family (docs/decisions/0023); nil: `paper`"] = None
+    coeffs_unloading: Annotated[list[float] | None, Range(-1e9, 1e9), MaxLen(17),
+                                "`*branches` families: the unloading branch's coefficients (same degree)"] = None
+    branch_deadband_deg: Annotated[float | None, Range(0.0, 90.0), Unit("degree"),
+                                   "play of the branch selector: the bend must travel this far to switch"] = None
+    fsr_exponent: Annotated[float | None, Range(0.1, 1.0),
+                            "domain exponent beta: the polynomial is of F^beta; nil: 1 (force, the paper)"] = None
+    gain: Annotated[float | None, Range(0.01, 100.0), "per-part gain from `calibrate --scale`; nil: 1"] = None
+    offset_n: Annotated[ForceN | None, "per-part offset from `calibrate --scale` (pre-load), in contact; nil: 0"] = None
+    internal_gain: Annotated[float | None, Range(-10.0, 10.0),
+                             "share of F_i added back in contact (strip flattened by the load), --scale; nil: 0"] = None
+    creep_per_decade: Annotated[float | None, Range(0.0, 1.0),
+                                "FSR creep: reading / (1 + c log10(1 + load time in s)), --scale; nil: 0"] = None
+    held_out_rms_n: Annotated[float | None, Range(0.0, 1e6), Unit("N"),
+                              "held-out RMS error the family was chosen by; nil: not computed"] = None
+    scale_n: Annotated[int | None, Range(0, 2**31), "reference (scale) readings behind the correction; nil: 0"] = None
+
+    @property
+    def family_name(self) -> str:
+        return str(self.family or ModelFamily.PAPER.value)
 
     def _post_validate(self) -> None:
         if len(self.coeffs) != self.degree + 1:
@@ -352,6 +390,15 @@ class CalibrationModel(Message):
                                 f"got {len(self.coeffs)}")
         if self.bend_max_deg < self.bend_min_deg:
             raise ContractError("bend_max_deg below bend_min_deg")
+        fam = self.family_name
+        branched = fam in (ModelFamily.BRANCHES, ModelFamily.CONDUCTANCE_BRANCHES)
+        if branched != (self.coeffs_unloading is not None):
+            raise ContractError(f"coeffs_unloading: family {fam} "
+                                f"{'needs' if branched else 'takes no'} unloading coefficients")
+        if branched and len(self.coeffs_unloading) != self.degree + 1:
+            raise ContractError(f"coeffs_unloading: degree {self.degree} needs {self.degree + 1} coefficients")
+        if fam in (ModelFamily.PAPER, ModelFamily.BRANCHES) and self.fsr_exponent not in (None, 1.0):
+            raise ContractError(f"fsr_exponent: family {fam} works on force (1.0), got {self.fsr_exponent}")
 
 
 @message

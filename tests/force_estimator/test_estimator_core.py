@@ -126,3 +126,59 @@ def test_per_frame_cost(cfg, capsys):
     with capsys.disabled():
         print(f"\n[timing] estimator decode + 3 fingers + 3 encodes: {dt * 1e6:.1f} us per frame")
     # a figure, not a timed assert (shared, noisy machines): tools/ benchmarks judge speed
+
+
+# ------------------------------------------------------------------ model swaps and re-zero (issues 15.3, 19.1)
+
+
+def test_new_model_waits_until_the_finger_is_open_and_idle(cfg):
+    """Never mid-grasp: a model arriving in contact or bent is used from the first open, idle frame."""
+    est = Estimator(cfg, fake_fsr, fake_flex)
+    m1, m2 = model_for(1), model_for(1, lambda b: 0.02 * b)
+    est.set_model(1, m1)  # no model in use: at once
+    s = est.step(frame(1, [600, 0, 0], [200, 0, 0]))[0]  # 50 deg, 2 N: grasping
+    assert s.contact and s.force_internal_n == pytest.approx(0.5, abs=1e-6)
+    est.set_model(1, m2)
+    assert est.model(1) is m1 and est.channels[1].pending_model is m2
+    assert est.step(frame(2, [600, 0, 0], [200, 0, 0]))[0].force_internal_n == pytest.approx(0.5, abs=1e-6)
+    est.step(frame(3, [600, 0, 0], [0, 0, 0]))  # released but still bent: not yet
+    assert est.step(frame(4, [600, 0, 0], [0, 0, 0]))[0].force_internal_n == pytest.approx(0.5, abs=1e-6)
+    assert est.model(1) is m1
+    est.step(frame(5, [100, 0, 0], [0, 0, 0]))  # open (0 deg) and out of contact: swapped
+    assert est.model(1) is m2 and est.channels[1].pending_model is None and est.channels[1].swaps == 1
+    assert est.step(frame(6, [600, 0, 0], [0, 0, 0]))[0].force_internal_n == pytest.approx(1.0, abs=1e-6)
+    est.set_model(1, m1, now=True)  # explicit: at once
+    assert est.model(1) is m1
+
+
+def test_free_space_offset_is_re_zeroed_while_open_and_idle(cfg):
+    """A strip reading 0.05 N in free space (drift): after rezero_s open and idle it reads 0."""
+    cfg.estimator.rezero_s = 0.5
+    est = Estimator(cfg, fake_fsr, fake_flex)
+    est.set_model(1, model_for(1))
+    seq = 0
+    for _ in range(300):  # 3 s open at 100 Hz, F_m 0.05 N below the contact threshold
+        seq += 1
+        s = est.step(frame(seq, [100, 0, 0], [5, 0, 0], board_us=seq * 10_000))[0]
+    assert s.force_contact_raw_n == pytest.approx(0.0, abs=0.005)
+    assert est.channels[1].zero_n == pytest.approx(0.05, abs=0.005)
+    seq += 1
+    s = est.step(frame(seq, [600, 0, 0], [200, 0, 0], board_us=seq * 10_000))[0]  # then a grasp at 50 deg
+    assert s.force_contact_n == pytest.approx(2.0 - 0.5 - 0.05, abs=0.01)
+    assert s.force_internal_n == pytest.approx(2.0 - s.force_contact_raw_n, abs=1e-9)
+
+
+def test_re_zero_is_bounded_and_can_be_switched_off(cfg):
+    cfg.estimator.rezero_s = 0.2
+    cfg.estimator.rezero_max_n = 0.02
+    est = Estimator(cfg, fake_fsr, fake_flex)
+    est.set_model(1, model_for(1))
+    for seq in range(1, 200):
+        est.step(frame(seq, [100, 0, 0], [10, 0, 0], board_us=seq * 10_000))
+    assert est.channels[1].zero_n == pytest.approx(0.02)
+    cfg.estimator.rezero_s = 0.0
+    est = Estimator(cfg, fake_fsr, fake_flex)
+    est.set_model(1, model_for(1))
+    for seq in range(1, 200):
+        s = est.step(frame(seq, [100, 0, 0], [10, 0, 0], board_us=seq * 10_000))[0]
+    assert est.channels[1].zero_n == 0.0 and s.force_contact_raw_n == pytest.approx(0.1, abs=1e-6)

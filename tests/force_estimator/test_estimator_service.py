@@ -141,10 +141,16 @@ def test_estimator_end_to_end(stack_factory, session, hand_id, tmp_path):
     assert bus.roundtrip(flex, fsr)[1].model_degree == m1.degree
     assert CalibrationModel.decode(bus.query(1).ok.payload.to_bytes()) == m1
 
-    # a replacement model for finger 1 after the bad one: picked up again
+    # a replacement model for finger 1 after the bad one, while finger 1 is bent and in contact: it
+    # waits (never mid-grasp, issue 15.3) ...
     m1b = make_model(1, k=0.001)
     save_model(m1b, cal / "finger1.json")
-    wait_until(lambda: bus.roundtrip(flex, fsr)[1].force_internal_n == pytest.approx(
+    st = bus.last_status(lambda st: st.info.get("finger1_model_pending", ""), timeout_s=6.0)
+    assert "open and idle" in st.info["finger1_model_pending"]
+    assert bus.roundtrip(flex, fsr)[1].force_internal_n == pytest.approx(predict(m1, got[1].bend_deg), abs=1e-9)
+    # ... and is used once the finger is open (0.4 deg) and idle
+    opened = ([512, 512, 512], [0, 0, 0])
+    wait_until(lambda: bus.roundtrip(*opened) and bus.roundtrip(flex, fsr)[1].force_internal_n == pytest.approx(
         predict(m1b, got[1].bend_deg), abs=1e-9), 5.0, interval_s=0.05, what="second finger 1 model")
 
 

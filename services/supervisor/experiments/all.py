@@ -120,7 +120,8 @@ def root_dir(args, prefix: str) -> Path:
 def full_plan(args) -> list[tuple[str, dict]]:
     """(experiment, overrides) at the paper's sizes (None: the experiment's own paper default)."""
     return [
-        ("calibration", {"reps": getattr(args, "reps", None)}),
+        ("calibration", {"reps": getattr(args, "reps", None),  # --scale: per-part gains (decision 0023)
+                         "scale": bool(getattr(args, "scale", False) or getattr(args, "sim", False))}),
         ("estimation-accuracy", {"distances": getattr(args, "distances", None)}),
         ("step-response", {"reps": getattr(args, "reps", None)}),
         ("contact-switch", {}),

@@ -20,6 +20,7 @@ import numpy as np
 
 from softhand import contract as C
 from softhand import fitting
+from softhand import force_models as FM
 from softhand.bus import query
 from softhand.topics import TOPICS
 
@@ -130,15 +131,85 @@ def finger_metrics(fit) -> dict:
             "coeffs": [float(c) for c in fit.coeffs]}
 
 
-def write_models(sup_cfg, fits: dict, source: str) -> dict[int, Path]:
+def write_models(sup_cfg, fits: dict, source: str, cands: dict | None = None) -> dict[int, Path]:
+    """Install each finger's model: the chosen family of `cands` (the paper's fit without them).
+
+    Every candidate is written to `<dir>/candidates/finger<i>.<family>.json` (the paper's always:
+    estimation-accuracy reports them all); the chosen one must pass the quality gates (else the
+    best candidate that does, else ModelRejected naming the file and gates) and replaces
+    `finger<i>.json`, whose previous content is kept as `finger<i>.backup.json`.
+    """
+    gates = FM.Gates.from_config(sup_cfg.estimator)
+    wanted = getattr(sup_cfg.estimator, "model_family", "auto")
     paths = {}
     for i, fit in fits.items():
         path = sup_cfg.calibration_path(i)
         path.parent.mkdir(parents=True, exist_ok=True)
-        model = fit.to_model(i, source=source)
-        fitting.save_model(model, path)
-        paths[i] = (path, model)
+        fam_fits = (cands or {}).get(i) or {"paper": None}
+        models = {f: (fit.to_model(i, source=source) if ff is None else ff.to_model(i, source=source))
+                  for f, ff in fam_fits.items()}
+        for f, m in models.items():
+            fitting.save_model(m, candidate_path(path, f))
+        first = FM.choose(fam_fits, wanted) if cands else "paper"
+        order = [first] if wanted != "auto" else [first] + sorted(
+            (f for f in models if f != first), key=lambda f: fam_fits[f].held_out_rms_n)
+        chosen, failures = None, []
+        for f in order:
+            bad = FM.check_gates(models[f], gates)
+            if not bad:
+                chosen = f
+                break
+            failures.append(f"{f}: " + "; ".join(bad))
+        if chosen is None:
+            raise FM.ModelRejected(f"{path}: calibration of finger {i} rejected by the quality gates, "
+                                   f"nothing installed (the previous model stays): " + " | ".join(failures))
+        if failures:
+            say(f"[calibration] finger {i}: {failures[0]}; installing {chosen} instead")
+        f = chosen
+        if path.exists():
+            backup = backup_path(path)
+            fitting._atomic_write_text(backup, path.read_text(encoding="utf-8"))
+        fitting.save_model(models[f], path)
+        paths[i] = (path, models[f])
     return paths
+
+
+def candidate_path(path: Path, family: str) -> Path:
+    return path.parent / "candidates" / f"{path.stem}.{family}.json"
+
+
+def backup_path(path: Path) -> Path:
+    return path.with_name(f"{path.stem}.backup.json")
+
+
+def fit_candidates(cfg, data: dict) -> dict:
+    """{finger: {family: FamilyFit}}, each with its free-space held-out RMS (contiguous blocks)."""
+    out = {}
+    md = cfg.estimator.max_degree
+    for i, (b, f) in sorted(data.items()):
+        beta = float(cfg.finger(i).fsr.exponent)
+        out[i] = {}
+        for fam in C.MODEL_FAMILIES:
+            try:
+                ff = FM.fit_family(fam, b, f, md, beta)
+                ff.held_out_rms_n = FM.free_space_held_out(fam, b, f, md, beta)
+            except ValueError as e:
+                say(f"[calibration] finger {i}: family {fam} not fitted: {e}")
+                continue
+            out[i][fam] = ff
+    return out
+
+
+def family_metrics(cands: dict, chosen: dict, scale_info: dict | None = None) -> dict:
+    out = {}
+    for i, fams in cands.items():
+        out[str(i)] = {"model_chosen": chosen.get(i), "families": {
+            f: {"degree": ff.degree, "r2": ff.r2, "residual_std_n": ff.residual_std_n,
+                "held_out_rms_n": ff.held_out_rms_n, "gain": ff.gain, "offset_n": ff.offset_n,
+                "internal_gain": ff.internal_gain, "creep_per_decade": ff.creep_per_decade, "scale_n": ff.scale_n,
+                **({"scale": scale_info[i].get(f)} if scale_info and i in scale_info else {})}
+            for f, ff in fams.items()}}
+    return out
 
 
 def outputs(results, data: dict, fits: dict) -> None:
@@ -190,6 +261,26 @@ def _store_fit_metrics(results, fits, paths=None):
     results.metrics["r2_min"] = min(f.r2 for f in fits.values())
 
 
+def scale_step(sup: Supervisor, cfg, fingers, cands: dict) -> dict:
+    """`--scale`: presses on the scale, each family's correction and held-out error (scale_calibration)."""
+    from . import scale_calibration as SC
+
+    presses = SC.collect_presses(sup, fingers)
+    info = {}
+    for i in fingers:
+        info[i] = SC.apply_scale(cfg, i, cands[i], presses.get(i, []))
+        for fam, d in info[i].items():
+            if "error" in d:
+                say(f"[calibration] finger {i} {fam}: no scale correction: {d['error']}")
+            else:
+                say(f"[calibration] finger {i} {fam}: gain {d['gain']:.3f}, offset {d['offset_n']:+.3f} N, "
+                    f"F_i share {d['internal_gain']:+.2f}, creep {d['creep_per_decade']:.3f}/decade; held-out "
+                    f"scale RMS {d['scale_held_out_rms_n']:.3f} N")
+    sup.vent_all()
+    sup.place("none")
+    return info
+
+
 # ------------------------------------------------------------------ entry points
 
 
@@ -216,9 +307,16 @@ def run(sup: Supervisor | None, results, args) -> None:
         if len(data[i][0]) < cfg.estimator.max_degree + 2:
             raise RuntimeError(f"finger {i}: only {len(data[i][0])} samples collected")
     fits = fit_all(data, cfg.estimator.max_degree)
+    cands = fit_candidates(cfg, data)
+    scale_info = None
+    if getattr(args, "scale", False):
+        scale_info = scale_step(sup, cfg, fingers, cands)
     src = f"softhand calibrate ({'sim' if sup.is_sim else 'hand'} {sup.hand_id}, {reps} ramps to {kpa:g} kPa, " \
-          f"seed {args.seed}, {results.out.name})"
-    paths = write_models(cfg, fits, src)
+          f"{'scale presses, ' if scale_info else ''}seed {args.seed}, {results.out.name})"
+    paths = write_models(cfg, fits, src, cands)
+    m["models"] = family_metrics(cands, {i: paths[i][1].family_name for i in paths}, scale_info)
+    m["model_chosen"] = {str(i): paths[i][1].family_name for i in paths}
+    m["scale"] = bool(scale_info)
     m["peak_duty_pct"] = {str(i): float(np.median([p[i] for p in peaks])) for i in fingers}
     _store_fit_metrics(results, fits, paths)
     for i, fit in fits.items():
@@ -252,8 +350,11 @@ def run_from_data(results, args) -> None:
     if not data:
         raise ValueError(f"{path}: no data for fingers {wanted}")
     fits = fit_all(data, cfg.estimator.max_degree)
-    paths = write_models(cfg, fits, f"softhand calibrate --from-data {path.resolve()}")
+    cands = fit_candidates(cfg, data)
+    paths = write_models(cfg, fits, f"softhand calibrate --from-data {path.resolve()}", cands)
     results.metrics.update({"source": f"from-data {path}", "fingers_calibrated": sorted(data)})
+    results.metrics["models"] = family_metrics(cands, {i: paths[i][1].family_name for i in paths})
+    results.metrics["model_chosen"] = {str(i): paths[i][1].family_name for i in paths}
     _store_fit_metrics(results, fits, paths)
     for i, fit in fits.items():
         say(f"[calibration] finger {i}: degree {fit.degree}, R² {fit.r2:.4f}, n {fit.n} -> {paths[i][0]}")
@@ -264,7 +365,8 @@ def run_from_data(results, args) -> None:
 # ------------------------------------------------------------------ for other experiments
 
 
-def ensure_calibrated(sup: Supervisor, results, fingers, reps: int = 6, pressure_kpa: float = 60.0) -> dict:
+def ensure_calibrated(sup: Supervisor, results, fingers, reps: int = 6, pressure_kpa: float = 60.0,
+                      scale: bool = False) -> dict:
     """On the sim, make sure each finger has a model file (a quick calibration when one is missing).
 
     Returns what was done (stored by the caller, e.g. results.metrics["calibration"]). On a real
@@ -285,9 +387,14 @@ def ensure_calibrated(sup: Supervisor, results, fingers, reps: int = 6, pressure
     data, _, _ = collect(sup, missing, reps, pressure_kpa, None, RAMP_UP_FAST_S)
     sup.vent_all()
     fits = fit_all(data, sup.cfg.estimator.max_degree)
-    paths = write_models(sup.cfg, fits, f"quick calibration by {sup.name} ({reps} ramps)")
+    cands = fit_candidates(sup.cfg, data)
+    if scale:
+        info["scale"] = scale_step(sup, sup.cfg, missing, cands)
+    paths = write_models(sup.cfg, fits, f"quick calibration by {sup.name} ({reps} ramps"
+                         f"{', scale presses' if scale else ''})", cands)
     for i in missing:
         wait_model_loaded(sup, i, paths[i][1])
     info["action"] = f"quick calibration ({reps} ramps)"
     info["fits"] = {str(i): {"degree": f.degree, "r2": f.r2} for i, f in fits.items()}
+    info["model_chosen"] = {str(i): paths[i][1].family_name for i in paths}
     return info

@@ -145,9 +145,9 @@ def run(sup: Supervisor, results, args) -> None:
     m = results.metrics
     m.update({"finger": finger, "reference_n": ref, "distances_mm": dists, "hold_s": hold_s,
               "tolerance_n": TOLERANCE_N})
-    m["calibration"] = ensure_calibrated(sup, results, [finger])
+    m["calibration"] = ensure_calibrated(sup, results, [finger], scale=sup.is_sim)
     prog = Progress(len(dists), "estimation-accuracy", stop=sup.stop)
-    rows, failed, singles, retries = [], [], [], []
+    rows, failed, singles, retries, holds = [], [], [], [], []
     for d in dists:
         sup.place("scale", distance_mm=_distances(finger, d), trial_seed=sup.seed(),
                   text=f"Place the scale {d:g} mm from finger {finger} (tare it)")
@@ -156,18 +156,20 @@ def run(sup: Supervisor, results, args) -> None:
             sup.vent_all()  # also re-arms a finger that board-io holds vented after a controller vent
             wait_returned(sup, finger)
             sup.sleep(0.2)
-            if sup.is_sim:
-                ok, duty = reach_reference_sim(sup, finger, ref)
-                operator_reading = None
-            else:
-                ok, duty, operator_reading = reach_reference_operator(sup, finger, ref)
-            if not ok:
-                return ok, duty, operator_reading, None
-            with sup.capture() as cap:
+            with sup.capture() as full:  # raw frames from the free finger on: every model replays them
                 if sup.is_sim:
-                    _hold_and_read(sup, finger, duty, hold_s)
+                    ok, duty = reach_reference_sim(sup, finger, ref)
+                    operator_reading = None
                 else:
-                    sup.sleep(hold_s)
+                    ok, duty, operator_reading = reach_reference_operator(sup, finger, ref)
+                if not ok:
+                    return ok, duty, operator_reading, None
+                with sup.capture() as cap:
+                    if sup.is_sim:
+                        _hold_and_read(sup, finger, duty, hold_s)
+                    else:
+                        sup.sleep(hold_s)
+            cap.full = full
             return ok, duty, operator_reading, cap
 
         ok, duty, operator_reading, cap = with_retries(one_distance, prog, f"d = {d:g} mm", retries)
@@ -185,6 +187,7 @@ def run(sup: Supervisor, results, args) -> None:
             scale_at = np.full(st["t_s"].size, float(reading))
         single = st["force_contact_n"] - scale_at
         singles.append(single)
+        holds.append((d, cap, operator_reading))
         row = {"distance_mm": d, "bend_deg": float(np.mean(st["bend_deg"])), "reference_n": float(reading),
                "estimate_n": est, "error_n": est - float(reading), "duty_pct": duty,
                "force_measured_n": float(np.mean(st["force_measured_n"])),
@@ -216,6 +219,7 @@ def run(sup: Supervisor, results, args) -> None:
         m["single_error_max_n"] = float(np.max(np.abs(allsingle))) if allsingle.size else None
         m["single_error_p95_n"] = float(np.percentile(np.abs(allsingle), 95)) if allsingle.size else None
         m["bend_range_deg"] = [min(r["bend_deg"] for r in rows), max(r["bend_deg"] for r in rows)]
+        compare_models(sup, results, finger, holds)
         results.plot(plots.estimation(rows), "estimation-accuracy")
         results.csv("estimation-accuracy", ("distance_mm", "bend_deg", "reference_n", "estimate_n", "error_n"),
                     [(r["distance_mm"], r["bend_deg"], r["reference_n"], r["estimate_n"], r["error_n"]) for r in rows])
@@ -249,5 +253,110 @@ def run(sup: Supervisor, results, args) -> None:
                       + ". Their errors still compare the estimate with the scale at the same moments."]
     if failed:
         lines += ["", f"Not reached (beyond the finger's reach at max duty): {', '.join(f'{d:g}' for d in failed)} mm."]
+    if m.get("models"):
+        lines += ["", models_markdown(m)]
     lines += ["", "Plot: estimation-accuracy.png (Fig. 7)."]
     results.report("\n".join(lines))
+
+
+# ------------------------------------------------------------------ every model on the same readings
+
+
+def model_files(cfg, finger: int) -> tuple[dict, object]:
+    """{name: CalibrationModel}: every candidate family `calibrate` wrote, and the installed model."""
+    from softhand import fitting
+
+    from .calibration import candidate_path
+
+    path = cfg.calibration_path(finger)
+    out = {}
+    for fam in C.MODEL_FAMILIES:
+        p = candidate_path(path, fam)
+        if p.exists():
+            try:
+                out[fam] = fitting.load_model(p, finger)
+            except fitting.ModelFileError as e:
+                say(f"[estimation-accuracy] {e}: left out")
+    installed = fitting.load_model(path, finger) if path.exists() else None
+    return out, installed
+
+
+def hold_errors(cfg, finger: int, model, cap, operator_reading=None) -> np.ndarray:
+    """Each single estimate of `model` during the hold, replayed from the raw frames, minus the scale."""
+    from .scale_calibration import replay
+
+    full = cap.full
+    frames = full.messages("sensors")
+    if not frames:
+        return np.zeros(0)
+    r = replay(cfg, finger, model, frames)
+    t_s = (r["t_ns"] - full.t0_ns) / 1e9
+    a, b = (cap.t0_ns - full.t0_ns) / 1e9, (cap.t_end_ns - full.t0_ns) / 1e9
+    inside = (t_s >= a) & (t_s <= b)
+    tr = full.arrays("truth")
+    if tr["t_s"].size:
+        scale_at = np.interp(t_s[inside], tr["t_s"], tr["object_reading_n"])
+    else:
+        scale_at = np.full(int(inside.sum()), float(operator_reading))
+    return r["force_contact_n"][inside] - scale_at
+
+
+def compare_models(sup, results, finger: int, holds: list) -> None:
+    """metrics.models.<name>.single_error_{max,rms}_n for every model on the same raw readings, and
+    metrics.model_chosen (the family installed in the estimator, which the live estimates used)."""
+    m = results.metrics
+    cands, installed = model_files(sup.cfg, finger)
+    if installed is None:
+        return
+    m["model_chosen"] = str(installed.family_name)
+    models = dict(cands)
+    if str(installed.family_name) not in models or models[str(installed.family_name)].created_ns != installed.created_ns:
+        models[str(installed.family_name)] = installed  # the installed model is what the live estimates used
+    out = {}
+    for name, model in models.items():
+        errs = [hold_errors(sup.cfg, finger, model, cap, op) for _d, cap, op in holds]
+        e = np.concatenate(errs) if errs else np.zeros(0)
+        if not e.size:
+            continue
+        out[name] = {"single_error_max_n": float(np.max(np.abs(e))), "single_error_rms_n": float(np.sqrt(np.mean(e ** 2))),
+                     "single_error_p95_n": float(np.percentile(np.abs(e), 95)), "n": int(e.size),
+                     "mean_error_n": float(np.mean(e)), "degree": int(model.degree),
+                     "gain": float(model.gain or 1.0), "scale_n": int(model.scale_n or 0),
+                     "per_distance_rms_n": [float(np.sqrt(np.mean(x ** 2))) if x.size else None for x in errs]}
+    m["models"] = out
+    paper, chosen = out.get("paper"), out.get(m["model_chosen"])
+    if paper and chosen:
+        m["model_chosen_rms_ratio"] = chosen["single_error_rms_n"] / paper["single_error_rms_n"]
+        m["model_target_met"] = bool(chosen["single_error_max_n"] <= TARGET_MAX_N
+                                     and m["model_chosen_rms_ratio"] <= TARGET_RMS_RATIO)
+    for name, v in out.items():
+        say(f"[estimation-accuracy] model {name}{' (chosen)' if name == m['model_chosen'] else ''}: single "
+            f"readings RMS {v['single_error_rms_n']:.3f} N, max {v['single_error_max_n']:.3f} N ({v['n']})")
+
+
+TARGET_MAX_N = 0.08  # issue 19 done-when: the chosen model's single-reading maximum ...
+TARGET_RMS_RATIO = 0.5  # ... and at most half the paper model's RMS, on the same readings
+
+
+def models_markdown(m: dict) -> str:
+    """The per-model table (estimation-accuracy report, REPRODUCTION.md, docs/results.md)."""
+    models = m.get("models") or {}
+    if not models:
+        return ""
+    chosen = m.get("model_chosen")
+    paper = models.get("paper")
+    L = ["| model | single RMS (N) | single max (N) | p95 (N) | mean (N) | RMS / paper | readings |",
+         "|---|---|---|---|---|---|---|"]
+    for name in sorted(models, key=lambda k: (k != "paper", k)):
+        v = models[name]
+        ratio = v["single_error_rms_n"] / paper["single_error_rms_n"] if paper else float("nan")
+        L.append(f"| {name}{' (chosen)' if name == chosen else ''} | {v['single_error_rms_n']:.3f} | "
+                 f"{v['single_error_max_n']:.3f} | {v['single_error_p95_n']:.3f} | {v['mean_error_n']:+.3f} | "
+                 f"{ratio:.2f} | {v['n']} |")
+    if "model_target_met" in m:
+        c = models[chosen]
+        L += ["", f"Target (issue 19): chosen max <= {TARGET_MAX_N:g} N and RMS <= {TARGET_RMS_RATIO:g} x paper: "
+                  f"max {c['single_error_max_n']:.3f} N ({'met' if c['single_error_max_n'] <= TARGET_MAX_N else 'not met'}), "
+                  f"RMS ratio {m['model_chosen_rms_ratio']:.2f} "
+                  f"({'met' if m['model_chosen_rms_ratio'] <= TARGET_RMS_RATIO else 'not met'})."]
+    return "\n".join(L)

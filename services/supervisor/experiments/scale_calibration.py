@@ -1,0 +1,231 @@
+"""`softhand calibrate --scale`: per-part gain calibration against a reference scale (issue 19.1).
+
+Each selected finger presses the (simulated or real) kitchen scale at a few distances, in a
+staircase of duty that stops at a few forces (PRESS_TARGETS_N). Every raw sensor frame of the
+presses is replayed through the estimator's own pipeline (force_estimator.core) with each
+candidate family's uncorrected model, and `softhand.force_models.fit_scale_correction` fits the
+family's gain, offset, flattened-strip share and creep against the scale at the same moments.
+The family is then chosen on held-out error: each press distance is left out in turn.
+
+The distances lie between those the estimation-accuracy experiment uses, and these are separate
+readings in a separate run: the accuracy experiment never sees a reading it was fitted on.
+
+Sim: the scale is sim/truth `object_reading_n` (1 g resolution). Real hand: the operator types the
+scale reading at each step (N, or grams with a `g`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from softhand import contract as C
+from softhand import force_models as FM
+
+from ..framework import Supervisor, say
+
+SCALE_DISTANCES_MM = (22.5, 37.5, 52.5)  # between the accuracy experiment's 20..55 mm steps
+PRESS_TARGETS_N = (0.6, 1.4, 2.4, 3.4)  # a few forces around the 2 N reference
+STEP_PCT = 1.0  # duty step of the staircase ...
+STEP_S = 0.25  # ... every this long until the scale passes the next target
+HOLD_S = 1.2  # then held; the last part of each hold is kept
+SETTLE_S = 0.4  # readings this soon after a duty change are left out (the chamber still filling)
+FAR_MM = 500.0
+
+
+def _distances(finger: int, d: float) -> list[float]:
+    out = [FAR_MM] * C.N_FINGERS
+    out[finger - 1] = float(d)
+    return out
+
+
+def _send(sup: Supervisor, finger: int, duty: float) -> None:
+    co = sup.control(finger)
+    if co is not None and co.mode == "idle" and duty > 0.0:
+        sup.command(finger, "duty", duty_pct=0.0)  # re-arm a finger board-io holds vented
+    sup.command(finger, "duty", duty_pct=duty)
+
+
+def _hold(sup: Supervisor, finger: int, duty: float, hold_s: float) -> None:
+    t_end = time.monotonic() + hold_s
+    while time.monotonic() < t_end:
+        sup.check()
+        _send(sup, finger, duty)
+        sup.sleep(0.02)
+
+
+def press_sim(sup: Supervisor, finger: int, d_mm: float, timeout_s: float = 40.0) -> tuple[object, list]:
+    """One press series at d_mm: returns (capture, [(t_start_s, t_end_s)] kept windows)."""
+    from .step_response import wait_returned
+
+    sup.place("scale", distance_mm=_distances(finger, d_mm), trial_seed=sup.seed())
+    sup.vent_all()
+    wait_returned(sup, finger)
+    sup.sleep(0.2)
+    max_duty = sup.cfg.limits.max_duty_pct
+    windows = []
+    t0 = time.monotonic()
+    duty = 0.0
+    with sup.capture() as cap:
+        last = time.monotonic()
+        while sup.truth().object_reading_n < 0.1:  # fast approach to the first touch
+            sup.check()
+            now = time.monotonic()
+            duty = min(duty + 30.0 * (now - last), max_duty)
+            last = now
+            _send(sup, finger, duty)
+            if duty >= max_duty or now - t0 > timeout_s:
+                return cap, windows
+            sup.sleep(0.02)
+        duty = max(duty - 6.0, 0.0)  # the chamber's lag carried the duty past the touch
+        for target in PRESS_TARGETS_N:
+            while sup.truth().object_reading_n < target and duty < max_duty and time.monotonic() - t0 < timeout_s:
+                duty = min(duty + STEP_PCT, max_duty)
+                _hold(sup, finger, duty, STEP_S)
+            t_a = cap.now_s() + SETTLE_S
+            _hold(sup, finger, duty, HOLD_S)
+            windows.append((t_a, cap.now_s()))
+            if duty >= max_duty or time.monotonic() - t0 > timeout_s:
+                break
+    sup.vent_all()
+    return cap, windows
+
+
+def press_operator(sup: Supervisor, finger: int, d_mm: float) -> tuple[object, list, list]:
+    """Real hand: the operator places the scale, the duty steps up, the operator types each reading."""
+    sup.place("scale", distance_mm=_distances(finger, d_mm),
+              text=f"Place the scale {d_mm:g} mm from finger {finger} (tare it)")
+    windows, readings = [], []
+    duty = 20.0
+    with sup.capture() as cap:
+        for _ in range(len(PRESS_TARGETS_N) * 6):
+            _hold(sup, finger, duty, 1.0)
+            ans = sup.prompt(f"duty {duty:.1f} %: scale reading? (N, or e.g. '180g'; empty = 0)").strip().lower()
+            try:
+                reading = float(ans[:-1]) * 9.81e-3 if ans.endswith("g") else float(ans or 0.0)
+            except ValueError:
+                continue
+            t_a = cap.now_s()
+            _hold(sup, finger, duty, HOLD_S)
+            if reading > 0.2:
+                windows.append((t_a, cap.now_s()))
+                readings.append(reading)
+            if reading >= PRESS_TARGETS_N[-1]:
+                break
+            duty = min(duty + 3.0, sup.cfg.limits.max_duty_pct)
+    sup.vent_all()
+    return cap, windows, readings
+
+
+def replay(cfg, finger: int, model, frames) -> dict[str, np.ndarray]:
+    """Run recorded SensorFrames through the estimator's pipeline with `model`: per-frame arrays."""
+    from softhand_services.force_estimator.core import Estimator
+
+    est = Estimator(cfg, fingers=(finger,))
+    est.set_model(finger, model, now=True)
+    rows = []
+    for fr in frames:
+        st = est.step(fr)[0]
+        rows.append((fr.t_ns, st.force_measured_n, st.bend_deg, st.force_internal_n, st.force_contact_raw_n,
+                     st.force_contact_n))
+    a = np.array(rows, dtype=float).reshape(-1, 6)
+    return {"t_ns": a[:, 0], "force_measured_n": a[:, 1], "bend_deg": a[:, 2], "force_internal_n": a[:, 3],
+            "force_contact_raw_n": a[:, 4], "force_contact_n": a[:, 5]}
+
+
+def reference_at(cap, t_ns: np.ndarray, windows, readings=None) -> np.ndarray:
+    """The scale at each frame time inside a kept window (NaN outside): sim/truth interpolated, or
+    the operator's reading of that window."""
+    t_s = (t_ns - cap.t0_ns) / 1e9
+    ref = np.full(t_s.size, np.nan)
+    if readings is None:
+        tr = cap.arrays("truth")
+        if not tr["t_s"].size:
+            return ref
+        scale = np.interp(t_s, tr["t_s"], tr["object_reading_n"])
+    for j, (a, b) in enumerate(windows):
+        inside = (t_s >= a) & (t_s <= b)
+        ref[inside] = scale[inside] if readings is None else readings[j]
+    return ref
+
+
+def collect_presses(sup: Supervisor, fingers, distances=SCALE_DISTANCES_MM) -> dict[int, list]:
+    """{finger: [(distance_mm, frames, t_ns, reference)]} for every press series."""
+    out: dict[int, list] = {}
+    for i in fingers:
+        for d in distances:
+            if sup.is_sim:
+                cap, windows = press_sim(sup, i, d)
+                readings = None
+            else:
+                cap, windows, readings = press_operator(sup, i, d)
+            frames = cap.messages("sensors")
+            t_ns = np.array([f.t_ns for f in frames], dtype=float)
+            ref = reference_at(cap, t_ns, windows, readings)
+            out.setdefault(i, []).append((d, frames, t_ns, ref))
+            ok = np.isfinite(ref)
+            say(f"[calibration] finger {i} on the scale at {d:g} mm: {len(windows)} forces, "
+                f"{int(ok.sum())} readings, scale {np.nanmin(ref) if ok.any() else math.nan:.2f}.."
+                f"{np.nanmax(ref) if ok.any() else math.nan:.2f} N")
+    return out
+
+
+def _series(cfg, finger: int, fit, presses) -> list[tuple]:
+    """Per press: (raw, F_i, load_s, reference) of the uncorrected family model on its readings."""
+    base = fit.to_model(finger, "scale calibration")
+    out = []
+    for _d, frames, t_ns, ref in presses:
+        r = replay(cfg, finger, base, frames)
+        raw = r["force_contact_raw_n"]
+        fi = r["force_measured_n"] - raw
+        load = FM.load_time(t_ns / 1e9, raw, cfg.estimator.contact_on_n)
+        ok = np.isfinite(ref)
+        out.append((raw[ok], fi[ok], load[ok], ref[ok]))
+    return out
+
+
+def apply_scale(cfg, finger: int, cands: dict, presses: list) -> dict:
+    """Fit each family's correction on all presses and its held-out error leaving one press out.
+
+    Sets gain/offset/internal_gain/creep and held_out_rms_n (the RMS over the held-out presses'
+    readings, pooled with the free-space held-out RMS: root of the mean of both mean squares).
+    Returns per-family metrics. A family whose correction cannot be fitted keeps no correction
+    and is reported with its error.
+    """
+    info = {}
+    for fam, fit in cands.items():
+        series = _series(cfg, finger, fit, presses)
+        try:
+            sq, cnt = 0.0, 0
+            for j in range(len(series)):
+                train = [s for k, s in enumerate(series) if k != j]
+                if not train:
+                    continue
+                sf = FM.fit_scale_correction(*(np.concatenate([s[c] for s in train]) for c in range(4)))
+                raw, fi, load, ref = series[j]
+                pred = corrected(raw, fi, load, sf)
+                sq += float(np.sum((pred - ref) ** 2))
+                cnt += ref.size
+            allf = FM.fit_scale_correction(*(np.concatenate([s[c] for s in series]) for c in range(4)))
+        except ValueError as e:
+            info[fam] = {"error": str(e)}
+            continue
+        scale_rms = math.sqrt(sq / cnt) if cnt else allf.rms_after_n
+        free_rms = fit.held_out_rms_n
+        fit.gain, fit.offset_n, fit.internal_gain = allf.gain, allf.offset_n, allf.internal_gain
+        fit.creep_per_decade, fit.scale_n = allf.creep_per_decade, allf.n
+        fit.held_out_rms_n = math.sqrt(0.5 * (scale_rms ** 2 + max(free_rms, 0.0) ** 2))
+        info[fam] = {"gain": allf.gain, "offset_n": allf.offset_n, "internal_gain": allf.internal_gain,
+                     "creep_per_decade": allf.creep_per_decade, "scale_readings": allf.n,
+                     "scale_rms_uncorrected_n": allf.rms_before_n, "scale_rms_fit_n": allf.rms_after_n,
+                     "scale_held_out_rms_n": scale_rms, "free_space_held_out_rms_n": free_rms,
+                     "held_out_rms_n": fit.held_out_rms_n}
+    return info
+
+
+def corrected(raw, fi, load, sf) -> np.ndarray:
+    """The same correction ModelEvaluator applies in contact, vectorised (for held-out errors)."""
+    out = np.where(raw > 0.0, sf.gain * raw + sf.offset_n + sf.internal_gain * np.maximum(fi, 0.0), raw)
+    return out / (1.0 + sf.creep_per_decade * np.log10(1.0 + load))

@@ -1,0 +1,195 @@
+"""Model families beyond the paper (softhand.force_models): fits, evaluation, choice, gates.
+
+Pure functions on seeded synthetic data; each test states the physics it stands for. The
+synthetic laws here are test fixtures, not the simulator's: nothing is read from the sim.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from softhand import force_models as FM
+from softhand.contract import CalibrationModel, ContractError
+from softhand.fitting import fit_internal_force, model_from_dict, predict
+
+BETA = 0.8
+
+
+def ramps(n_ramps=12, pts=120, top=100.0):
+    """Bend going up then down, n_ramps times (a calibration run)."""
+    up = np.linspace(0.0, top, pts)
+    return np.concatenate([np.concatenate([up, up[::-1]]) for _ in range(n_ramps)])
+
+
+def test_paper_family_is_the_papers_fit_and_prediction():
+    rng = np.random.default_rng(1)
+    b = ramps()
+    f = 2e-5 * b ** 2 + rng.normal(0, 0.01, b.size)
+    ff = FM.fit_family("paper", b, f, 6)
+    ref = fit_internal_force(b, f, 6)
+    assert ff.degree == ref.degree and ff.coeffs == ref.coeffs and ff.bic == ref.bic
+    m = ff.to_model(1, "t")
+    ev = FM.ModelEvaluator(m)
+    for x, fm in ((10.0, 0.5), (55.0, 1.0), (140.0, 0.2)):
+        fi, raw = ev(fm, x)
+        assert fi == pytest.approx(predict(m, x), abs=1e-12) and raw == pytest.approx(fm - predict(m, x), abs=1e-12)
+
+
+def test_branch_tracker_is_a_play():
+    tr = FM.BranchTracker(1.0)
+    seq = [0, 5, 10, 9.5, 9.1, 8.9, 8.0, 8.5, 8.9, 9.1, 12]
+    got = [tr.update(x) for x in seq]
+    # loading up to 10; inside the 1 deg play stays loading; 8.9 < 10 - 1 -> unloading; back up by > 1 -> loading
+    assert got == [False, False, False, False, False, True, True, True, True, False, False]
+    assert FM.branch_labels(seq, 1.0).tolist() == got
+
+
+def test_branches_family_fits_a_hysteretic_sensor_and_wins_on_held_out_error():
+    """Bend-sensor play: on the way down the internal force reads higher at the same bend."""
+    rng = np.random.default_rng(2)
+    b = ramps()
+    unl = FM.branch_labels(b, 1.0)
+    f = 3e-5 * b ** 2 + np.where(unl, 0.08, 0.0) * (b / 100.0) + rng.normal(0, 0.005, b.size)
+    cands = {fam: FM.fit_family(fam, b, f, 5, BETA) for fam in ("paper", "branches")}
+    for fam, ff in cands.items():
+        ff.held_out_rms_n = FM.free_space_held_out(fam, b, f, 5, BETA)
+    assert cands["branches"].held_out_rms_n < 0.5 * cands["paper"].held_out_rms_n
+    assert FM.choose(cands) == "branches"
+    assert FM.choose(cands, "paper") == "paper"
+    m = cands["branches"].to_model(2, "t")
+    assert m.family == "branches" and len(m.coeffs_unloading) == m.degree + 1
+
+
+def test_conductance_family_subtracts_parallel_contacts():
+    """Two contacts on one strip add conductances ~ F^beta: the paper's subtraction over-reads."""
+    rng = np.random.default_rng(3)
+    b = ramps()
+    fi_true = 0.6 * (b / 100.0) ** 1.7
+    f_free = fi_true + rng.normal(0, 0.003, b.size)
+    cond = FM.fit_family("conductance", b, f_free, 6, BETA)
+    paper = FM.fit_family("paper", b, f_free, 6, BETA)
+    assert cond.fsr_exponent == BETA
+    bend, f_c = 90.0, 2.0
+    fi = 0.6 * 0.9 ** 1.7
+    f_m = (f_c ** BETA + fi ** BETA) ** (1 / BETA)  # what the strip reads with both contacts
+    _, raw_c = FM.ModelEvaluator(cond.to_model(1))(f_m, bend)
+    _, raw_p = FM.ModelEvaluator(paper.to_model(1))(f_m, bend)
+    assert abs(raw_c - f_c) < 0.02
+    assert raw_p - f_c > 0.15  # the paper's estimate: F_m - F_i over-reads by ~0.25 N here
+
+
+def test_domain_round_trip_is_signed():
+    d = np.array([-0.5, 0.0, 0.3, 2.0])
+    assert FM.from_domain(FM.to_domain([0.0, 0.3, 2.0], BETA), BETA) == pytest.approx([0.0, 0.3, 2.0])
+    assert FM.from_domain(d, BETA)[0] < 0.0
+
+
+def test_scale_correction_recovers_gain_offset_and_flattened_share():
+    """A part 6 % hot, a 0.07 N pre-load and a strip flattened by the load (F_i partly not there)."""
+    rng = np.random.default_rng(4)
+    ref = np.repeat([0.6, 1.4, 2.4, 3.4] * 3, 50) + rng.normal(0, 0.005, 600)
+    fi = np.repeat([0.05, 0.3, 0.6], 200)
+    raw = (ref + 0.07) * 1.06 - 0.2 * fi  # what the uncorrected estimate reads
+    sf = FM.fit_scale_correction(raw, fi, np.zeros_like(raw), ref)
+    assert sf.gain == pytest.approx(1 / 1.06, rel=0.01)
+    assert sf.offset_n == pytest.approx(-0.07, abs=0.01)
+    assert sf.internal_gain == pytest.approx(0.2 / 1.06, abs=0.02)
+    assert sf.rms_after_n < 0.01 < sf.rms_before_n
+    with pytest.raises(ValueError, match="usable reference readings"):
+        FM.fit_scale_correction(raw[:5], fi[:5], np.zeros(5), ref[:5])
+
+
+def test_scale_correction_fits_creep_from_load_time():
+    rng = np.random.default_rng(5)
+    t = np.tile(np.linspace(0.0, 20.0, 200), 3)
+    ref = np.repeat([1.0, 2.0, 3.0], 200) + rng.normal(0, 0.003, 600)
+    raw = ref * (1 + 0.05 * np.log10(1 + t))
+    sf = FM.fit_scale_correction(raw, np.zeros_like(raw), t, ref)
+    assert sf.creep_per_decade == pytest.approx(0.05, abs=0.006)
+
+
+def test_evaluator_applies_the_correction_only_in_contact_and_tracks_load_time():
+    b = ramps(4)
+    ff = FM.fit_family("paper", b, 1e-3 * b, 3)
+    ff.gain, ff.offset_n, ff.creep_per_decade = 0.9, -0.05, 0.1
+    ev = FM.ModelEvaluator(ff.to_model(1), contact_on_n=0.15)
+    fi, raw = ev(0.0, 50.0, 0.01)
+    assert raw == pytest.approx(-predict(ff, 50.0), abs=1e-9) and raw < 0  # free space: no correction
+    _fi, raw = ev(2.0, 50.0, 0.01)  # first contact frame: load time 0.01 s
+    expect = (0.9 * (2.0 - predict(ff, 50.0)) - 0.05) / (1 + 0.1 * math.log10(1.01))
+    assert raw == pytest.approx(expect, rel=1e-9)
+    for _ in range(99):
+        _fi, raw = ev(2.0, 50.0, 0.1)
+    assert ev.load_s == pytest.approx(9.91)
+    ev(0.0, 50.0, 0.01)
+    assert ev.load_s == 0.0
+
+
+def test_load_time_restarts_with_each_contact():
+    t = np.arange(6) * 0.5
+    assert FM.load_time(t, [0, 1, 1, 0, 1, 1], 0.15).tolist() == [0, 0, 0.5, 0, 0, 0.5]
+
+
+# ------------------------------------------------------------------ gates (issue 15.3)
+
+
+def good_model(**over):
+    b = ramps(4)
+    m = FM.fit_family("paper", b, 0.004 * b + 2e-5 * b ** 2, 4).to_model(1, "t")
+    d = m.to_dict()
+    d.update(over)
+    return CalibrationModel.from_dict(d)
+
+
+GATES = FM.Gates(r2_min=0.5, min_samples=50, residual_max_n=0.3, internal_min_n=-0.3, internal_max_n=10.0)
+
+
+def test_a_good_model_passes_every_gate():
+    assert FM.check_gates(good_model(), GATES) == []
+
+
+@pytest.mark.parametrize("over, gate", [
+    ({"r2": -1e9}, "r2:"),
+    ({"n": 10}, "samples:"),
+    ({"residual_std_n": 0.5}, "residual:"),
+    ({"degree": 0, "coeffs": [1e9], "bic": [0.0]}, "internal-force:"),  # the issue's degree 0, coeff 1e9
+    ({"coeffs": [-2.0, 0.1, 0.0, 0.0, 0.0]}, "internal-force:"),  # F_i far below 0: unphysical
+    ({"gain": 5.0}, "gain:"),
+])
+def test_each_gate_rejects_its_defect(over, gate):
+    m = good_model(**over)
+    failed = FM.check_gates(m, GATES)
+    assert [g for g in failed if g.startswith(gate)], failed
+    with pytest.raises(FM.ModelRejected, match=f"finger1.json: model rejected by quality gate.*{gate}"):
+        FM.require_gates(m, GATES, "/x/finger1.json")
+
+
+def test_gates_check_both_branches_over_the_calibrated_range():
+    b = ramps(4)
+    ff = FM.fit_family("branches", b, 1e-3 * b, 3, BETA)
+    ff.coeffs_unloading = [50.0] + [0.0] * ff.degree  # unloading branch at 50 N
+    failed = FM.check_gates(ff.to_model(1), GATES)
+    assert any(g.startswith("internal-force:") for g in failed)
+
+
+# ------------------------------------------------------------------ contract
+
+
+def test_old_model_files_load_as_paper_and_families_are_checked():
+    m = good_model()
+    d = m.to_dict()
+    for k in ("family", "coeffs_unloading", "branch_deadband_deg", "fsr_exponent", "gain", "offset_n",
+              "internal_gain", "creep_per_decade", "held_out_rms_n", "scale_n"):
+        d.pop(k)
+    old = model_from_dict({"format": 1, **d})
+    assert old.family is None and old.family_name == "paper" and old.gain is None and old.coeffs_unloading is None
+    assert FM.ModelEvaluator(old)(1.0, 40.0) == FM.ModelEvaluator(m)(1.0, 40.0)
+    with pytest.raises(ContractError, match="coeffs_unloading"):
+        CalibrationModel.from_dict({**m.to_dict(), "family": "branches"})
+    with pytest.raises(ContractError, match="fsr_exponent"):
+        CalibrationModel.from_dict({**m.to_dict(), "fsr_exponent": 0.8})
+    with pytest.raises(ContractError):
+        CalibrationModel.from_dict({**m.to_dict(), "family": "cubic-spline"})
