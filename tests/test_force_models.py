@@ -128,6 +128,20 @@ def test_evaluator_applies_the_correction_only_in_contact_and_tracks_load_time()
     assert ev.load_s == 0.0
 
 
+def test_scale_correction_fits_the_unloading_over_reading():
+    """A strip that over-reads by 10 % once the load has fallen (its unloading branch)."""
+    rng = np.random.default_rng(6)
+    f_true = np.concatenate([np.linspace(0.5, 3.5, 300), np.linspace(3.5, 1.0, 300)])
+    u_true = FM.hysteresis_series(f_true, 0.2)
+    raw = f_true * (1 + 0.1 * u_true) + rng.normal(0, 0.003, f_true.size)
+    hyst = {sp: FM.hysteresis_series(raw, sp) for sp in FM.HYST_SPANS}
+    sf = FM.fit_scale_correction(raw, np.zeros_like(raw), np.zeros_like(raw), f_true, hyst_u=hyst)
+    assert sf.fsr_hyst == pytest.approx(0.1, abs=0.021) and sf.fsr_hyst_span == 0.2
+    assert sf.rms_after_n < 0.02 < sf.rms_before_n
+    play = FM.LogPlay(0.2)
+    assert [round(play.update(f), 3) for f in (1.0, 2.0, 1.8, 1.0, 0.01)] == [0.0, 0.0, 0.527, 1.0, 0.0]
+
+
 def test_load_time_restarts_with_each_contact():
     t = np.arange(6) * 0.5
     assert FM.load_time(t, [0, 1, 1, 0, 1, 1], 0.15).tolist() == [0, 0, 0.5, 0, 0, 0.5]
@@ -182,7 +196,7 @@ def test_old_model_files_load_as_paper_and_families_are_checked():
     m = good_model()
     d = m.to_dict()
     for k in ("family", "coeffs_unloading", "branch_deadband_deg", "fsr_exponent", "gain", "offset_n",
-              "internal_gain", "creep_per_decade", "held_out_rms_n", "scale_n"):
+              "internal_gain", "creep_per_decade", "fsr_hyst", "fsr_hyst_span", "held_out_rms_n", "scale_n"):
         d.pop(k)
     old = model_from_dict({"format": 1, **d})
     assert old.family is None and old.family_name == "paper" and old.gain is None and old.coeffs_unloading is None

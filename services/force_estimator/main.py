@@ -24,9 +24,8 @@ import zenoh
 
 from softhand.bus import LatencyLog, Node, decoder
 from softhand.contract import FINGERS
-from softhand.topics import TOPICS
-
 from softhand.force_models import Gates
+from softhand.topics import TOPICS
 
 from .core import Estimator
 from .models import ModelWatcher

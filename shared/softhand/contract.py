@@ -376,6 +376,10 @@ class CalibrationModel(Message):
                              "share of F_i added back in contact (strip flattened by the load), --scale; nil: 0"] = None
     creep_per_decade: Annotated[float | None, Range(0.0, 1.0),
                                 "FSR creep: reading / (1 + c log10(1 + load time in s)), --scale; nil: 0"] = None
+    fsr_hyst: Annotated[float | None, Range(0.0, 1.0),
+                        "FSR over-reading on the unloading branch: raw / (1 + a u), --scale; nil: 0"] = None
+    fsr_hyst_span: Annotated[float | None, Range(0.001, 10.0),
+                             "fall of ln F_m that crosses fully to the unloading branch; nil: none"] = None
     held_out_rms_n: Annotated[float | None, Range(0.0, 1e6), Unit("N"),
                               "held-out RMS error the family was chosen by; nil: not computed"] = None
     scale_n: Annotated[int | None, Range(0, 2**31), "reference (scale) readings behind the correction; nil: 0"] = None

@@ -12,10 +12,12 @@ strip FSR that static subtraction carries three errors the families here address
 - **Hysteresis of the bend sensor and of the layers.** The `branches` families fit a loading and
   an unloading polynomial; the branch follows the bend's direction of travel through a play
   (backlash) of `branch_deadband_deg`, so ripple does not flip it.
-- **Per-part gain, pre-load, the strip flattened by the load, creep.** From presses on a reference
-  scale (`softhand calibrate --scale`): `F_c = (g raw + offset + h F_i) / (1 + c log10(1 + t_load))`
-  in contact, where `raw` is the family's subtraction, `F_i` the internal force it subtracted and
-  `t_load` the time since the contact began. Fitted by least squares on the scale readings.
+- **Per-part gain, pre-load, the strip flattened by the load, creep, FSR hysteresis.** From presses
+  on a reference scale (`softhand calibrate --scale`): in contact
+  `F_c = (g raw / (1 + a u) + offset + h F_i) / (1 + c log10(1 + t_load))`, where `raw` is the
+  family's subtraction, `F_i` the internal force it subtracted, `t_load` the time since the contact
+  began and `u` a rate-independent play on ln F_m (`LogPlay`: 0 loading, 1 unloading). Fitted by
+  least squares on the scale readings (a, its span and c on grids).
 
 Everything is pure: numpy for fits, scalar Python for the per-frame path (`ModelEvaluator`).
 No simulator parameter is read anywhere: beta comes from the hand config's FSR law, the rest is fitted.
@@ -123,6 +125,8 @@ class FamilyFit:
     offset_n: float = 0.0
     internal_gain: float = 0.0
     creep_per_decade: float = 0.0
+    fsr_hyst: float = 0.0
+    fsr_hyst_span: float = 0.0
     held_out_rms_n: float = -1.0
     scale_n: int = 0
     extra: dict = field(default_factory=dict)
@@ -140,6 +144,8 @@ class FamilyFit:
             branch_deadband_deg=float(self.branch_deadband_deg), fsr_exponent=float(self.fsr_exponent),
             gain=float(self.gain), offset_n=float(self.offset_n), internal_gain=float(self.internal_gain),
             creep_per_decade=float(self.creep_per_decade),
+            fsr_hyst=float(self.fsr_hyst) if self.fsr_hyst > 0.0 else None,
+            fsr_hyst_span=float(self.fsr_hyst_span) if self.fsr_hyst > 0.0 else None,
             held_out_rms_n=float(self.held_out_rms_n) if self.held_out_rms_n >= 0.0 else None,
             scale_n=int(self.scale_n),
         ).validate()
@@ -235,7 +241,8 @@ class ModelEvaluator:
     """
 
     __slots__ = ("model", "family", "degree", "lo", "hi", "off", "inv_scale", "r_load", "r_unl", "beta",
-                 "inv_beta", "tracker", "gain", "offset", "h", "creep", "load_s", "corrected", "on_n")
+                 "inv_beta", "tracker", "gain", "offset", "h", "creep", "load_s", "corrected", "on_n", "last_fi",
+                 "hyst", "play")
 
     def __init__(self, model, contact_on_n: float = 0.15):
         self.model = model
@@ -255,9 +262,14 @@ class ModelEvaluator:
         self.offset = opt(model, "offset_n", 0.0)
         self.h = opt(model, "internal_gain", 0.0)
         self.creep = opt(model, "creep_per_decade", 0.0)
-        self.corrected = not (self.gain == 1.0 and self.offset == 0.0 and self.h == 0.0 and self.creep == 0.0)
+        self.hyst = opt(model, "fsr_hyst", 0.0)
+        span = opt(model, "fsr_hyst_span", 0.0)
+        self.play = LogPlay(span) if self.hyst > 0.0 and span > 0.0 else None
+        self.corrected = not (self.gain == 1.0 and self.offset == 0.0 and self.h == 0.0 and self.creep == 0.0
+                              and self.play is None)
         self.load_s = 0.0
         self.on_n = float(contact_on_n)
+        self.last_fi = 0.0  # the internal force (N) of the last call, before any correction
 
     def internal_domain(self, bend_deg: float, unloading: bool) -> float:
         x = self.lo if bend_deg < self.lo else self.hi if bend_deg > self.hi else bend_deg
@@ -273,10 +285,12 @@ class ModelEvaluator:
         else:
             f_i = _from_domain_scalar(p, self.inv_beta)
             raw = _from_domain_scalar((f_m if f_m > 0.0 else 0.0) ** self.beta - p, self.inv_beta)
+        self.last_fi = f_i
         if not self.corrected:
             return f_i, raw
+        u = self.play.update(f_m) if self.play is not None else 0.0
         if raw > 0.0:  # in contact: the per-part correction from the reference presses
-            raw = self.gain * raw + self.offset + self.h * (f_i if f_i > 0.0 else 0.0)
+            raw = self.gain * raw / (1.0 + self.hyst * u) + self.offset + self.h * (f_i if f_i > 0.0 else 0.0)
         if raw > self.on_n:
             self.load_s += dt_s
             if self.creep > 0.0:
@@ -309,16 +323,53 @@ class ScaleFit:
     n: int
     rms_before_n: float
     rms_after_n: float
+    fsr_hyst: float = 0.0
+    fsr_hyst_span: float = 0.0
 
 
-CREEP_GRID = tuple(i * 0.005 for i in range(0, 31))  # 0 .. 15 % per decade
+CREEP_GRID = tuple(i * 0.01 for i in range(0, 16))  # 0 .. 15 % per decade
+HYST_GRID = tuple(i * 0.02 for i in range(0, 11))  # 0 .. 20 % over-reading on the unloading branch
+HYST_SPANS = (0.05, 0.1, 0.2, 0.4, 0.8)  # the fall of ln F_m that crosses fully to unloading
 
 
-def fit_scale_correction(raw_n, internal_n, load_s, reference_n, min_n: int = 20) -> ScaleFit:
-    """Least squares of the reference on (raw, F_i, 1) in contact, then the creep factor on a grid.
+class LogPlay:
+    """Rate-independent FSR hysteresis state u in 0..1 (Preisach-like play on ln F_m).
+
+    u rises as the reading falls (by -d ln F / span) and falls as it rises: 0 on the loading
+    branch, 1 fully on the unloading branch, where a strip over-reads. Resets below 0.05 N.
+    """
+
+    __slots__ = ("span", "prev", "u")
+
+    def __init__(self, span: float):
+        self.span = float(span)
+        self.prev: float | None = None
+        self.u = 0.0
+
+    def update(self, f_m: float) -> float:
+        if not f_m > 0.05:
+            self.prev, self.u = None, 0.0
+            return 0.0
+        lf = math.log(f_m)
+        if self.prev is not None:
+            u = self.u - (lf - self.prev) / self.span
+            self.u = 0.0 if u < 0.0 else 1.0 if u > 1.0 else u
+        self.prev = lf
+        return self.u
+
+
+def hysteresis_series(f_m, span: float) -> np.ndarray:
+    lp = LogPlay(span)
+    return np.array([lp.update(float(f)) for f in np.asarray(f_m, dtype=float)])
+
+
+def fit_scale_correction(raw_n, internal_n, load_s, reference_n, min_n: int = 20,
+                         hyst_u: dict | None = None) -> ScaleFit:
+    """Least squares of the reference on (raw, F_i, 1) in contact, creep and hysteresis on a grid.
 
     raw_n: the uncorrected family estimate per reading; internal_n: the F_i it subtracted; load_s:
-    time since that contact began; reference_n: the scale at the same moment. Readings whose
+    time since that contact began; reference_n: the scale at the same moment; hyst_u: {span: the
+    LogPlay state per reading} to fit the unloading over-reading (None: none). Readings whose
     reference is below 0.2 N are left out (touching: the strip's actuation threshold decides there).
     """
     raw = np.asarray(raw_n, dtype=float)
@@ -330,24 +381,26 @@ def fit_scale_correction(raw_n, internal_n, load_s, reference_n, min_n: int = 20
     if n < min_n:
         raise ValueError(f"scale correction: {n} usable reference readings (need {min_n})")
     raw, fi, ts, ref = raw[ok], fi[ok], ts[ok], ref[ok]
+    hyst = {0.0: np.zeros(n)} if not hyst_u else {sp: np.asarray(u, dtype=float)[ok] for sp, u in hyst_u.items()}
     rms_before = float(np.sqrt(np.mean((raw - ref) ** 2)))
+    use_h = np.ptp(fi) >= 0.02  # only identify h when F_i varies over the presses; else it is the offset
     best = None
-    for c in CREEP_GRID:
-        k = 1.0 + c * np.log10(1.0 + ts)
-        # ref * k = g raw + offset + h fi  (linear in g, offset, h for a fixed c)
-        X = np.column_stack([raw, np.ones_like(raw), fi])
-        # only identify h when F_i varies over the presses; else it is the offset again
-        if np.ptp(fi) < 0.02:
-            X = X[:, :2]
-        w, *_ = np.linalg.lstsq(X, ref * k, rcond=None)
-        pred = (X @ w) / k
-        rms = float(np.sqrt(np.mean((pred - ref) ** 2)))
-        if best is None or rms < best[0] - 1e-12:
-            best = (rms, c, w)
-    rms, c, w = best
-    g, off = float(w[0]), float(w[1])
-    h = float(w[2]) if w.size > 2 else 0.0
-    return ScaleFit(g, off, h, float(c), n, rms_before, rms)
+    for span, u in hyst.items():
+        for a in (HYST_GRID if hyst_u else (0.0,)):
+            if a > 0.0 and not u.any():
+                continue
+            r = raw / (1.0 + a * u)
+            X = np.column_stack([r, np.ones_like(r), fi]) if use_h else np.column_stack([r, np.ones_like(r)])
+            for c in CREEP_GRID:
+                k = 1.0 + c * np.log10(1.0 + ts)
+                # ref * k = g r + offset + h fi: linear in g, offset, h for fixed a, span, c
+                w, *_ = np.linalg.lstsq(X, ref * k, rcond=None)
+                rms = float(np.sqrt(np.mean(((X @ w) / k - ref) ** 2)))
+                if best is None or rms < best[0] - 1e-9:
+                    best = (rms, c, w, a, span)
+    rms, c, w, a, span = best
+    return ScaleFit(float(w[0]), float(w[1]), float(w[2]) if w.size > 2 else 0.0, float(c), n, rms_before, rms,
+                    float(a), float(span) if a > 0.0 else 0.0)
 
 
 # ------------------------------------------------------------------ quality gates
@@ -366,7 +419,7 @@ class Gates:
     gain_max: float = 2.0
 
     @classmethod
-    def from_config(cls, est) -> "Gates":
+    def from_config(cls, est) -> Gates:
         return cls(r2_min=est.model_r2_min, min_samples=est.model_min_samples,
                    residual_max_n=est.model_residual_max_n, internal_min_n=est.model_internal_min_n,
                    internal_max_n=est.model_internal_max_n)

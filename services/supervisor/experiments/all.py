@@ -521,6 +521,13 @@ def write_reproduction(root: Path, done: dict, wall_s: float, label: str = "all"
               "", "## Table I (paper)", "", T.paper_table_markdown()]
         if sg.get("comparison_text"):
             L += ["", sg["comparison_text"]]
+    from .estimation_accuracy import beyond_markdown  # issue 19: every estimation model side by side
+
+    est_md = beyond_markdown(get("estimation-accuracy"))
+    if est_md:
+        if "## Beyond the paper" not in L:
+            L += ["", "## Beyond the paper"]
+        L += ["", est_md]
     L += ["", "## Runs", "", "| experiment | result | wall time | folder |", "|---|---|---|---|"]
     total = 0.0
     for name in ORDER:

@@ -360,3 +360,17 @@ def models_markdown(m: dict) -> str:
                   f"RMS ratio {m['model_chosen_rms_ratio']:.2f} "
                   f"({'met' if m['model_chosen_rms_ratio'] <= TARGET_RMS_RATIO else 'not met'})."]
     return "\n".join(L)
+
+
+def beyond_markdown(m: dict) -> str:
+    """REPRODUCTION.md "Beyond the paper / Estimation models": every model on the same readings."""
+    if not m.get("models"):
+        return ""
+    n = max(v["n"] for v in m["models"].values())
+    return "\n".join([
+        "### Estimation models", "",
+        f"Finger {m.get('finger', '-')} against the scale at ~{m.get('reference_n', 2.0):g} N, "
+        f"{len(m.get('per_distance') or [])} distances, {n} single readings; every model replayed on the same "
+        f"raw sensor frames (decision 0023). Chosen by the calibration: `{m.get('model_chosen', '-')}`. "
+        f"Sim profile {m.get('sim_profile') or '-'}.", "",
+        models_markdown(m)])

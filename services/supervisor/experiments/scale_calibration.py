@@ -27,7 +27,8 @@ from softhand import force_models as FM
 from ..framework import Supervisor, say
 
 SCALE_DISTANCES_MM = (22.5, 37.5, 52.5)  # between the accuracy experiment's 20..55 mm steps
-PRESS_TARGETS_N = (0.6, 1.4, 2.4, 3.4)  # a few forces around the 2 N reference
+PRESS_TARGETS_N = (0.6, 1.4, 2.4, 3.4)  # a few forces around the 2 N reference, loading ...
+RELEASE_TARGETS_N = (2.4, 1.4)  # ... then unloading (the strip's hysteresis branch)
 STEP_PCT = 1.0  # duty step of the staircase ...
 STEP_S = 0.25  # ... every this long until the scale passes the next target
 HOLD_S = 1.2  # then held; the last part of each hold is kept
@@ -89,6 +90,13 @@ def press_sim(sup: Supervisor, finger: int, d_mm: float, timeout_s: float = 40.0
             windows.append((t_a, cap.now_s()))
             if duty >= max_duty or time.monotonic() - t0 > timeout_s:
                 break
+        for target in RELEASE_TARGETS_N:
+            while sup.truth().object_reading_n > target and duty > 0.0 and time.monotonic() - t0 < timeout_s:
+                duty = max(duty - STEP_PCT, 0.0)
+                _hold(sup, finger, duty, STEP_S)
+            t_a = cap.now_s() + SETTLE_S
+            _hold(sup, finger, duty, HOLD_S)
+            windows.append((t_a, cap.now_s()))
     sup.vent_all()
     return cap, windows
 
@@ -125,14 +133,15 @@ def replay(cfg, finger: int, model, frames) -> dict[str, np.ndarray]:
 
     est = Estimator(cfg, fingers=(finger,))
     est.set_model(finger, model, now=True)
+    ch = est.channels[finger]
     rows = []
     for fr in frames:
         st = est.step(fr)[0]
         rows.append((fr.t_ns, st.force_measured_n, st.bend_deg, st.force_internal_n, st.force_contact_raw_n,
-                     st.force_contact_n))
-    a = np.array(rows, dtype=float).reshape(-1, 6)
+                     st.force_contact_n, ch.predictor.last_fi))
+    a = np.array(rows, dtype=float).reshape(-1, 7)
     return {"t_ns": a[:, 0], "force_measured_n": a[:, 1], "bend_deg": a[:, 2], "force_internal_n": a[:, 3],
-            "force_contact_raw_n": a[:, 4], "force_contact_n": a[:, 5]}
+            "force_contact_raw_n": a[:, 4], "force_contact_n": a[:, 5], "model_internal_n": a[:, 6]}
 
 
 def reference_at(cap, t_ns: np.ndarray, windows, readings=None) -> np.ndarray:
@@ -173,17 +182,25 @@ def collect_presses(sup: Supervisor, fingers, distances=SCALE_DISTANCES_MM) -> d
 
 
 def _series(cfg, finger: int, fit, presses) -> list[tuple]:
-    """Per press: (raw, F_i, load_s, reference) of the uncorrected family model on its readings."""
+    """Per press: (raw, F_i, load_s, reference, {span: hysteresis state}) of the uncorrected family
+    model on its readings (the states computed over the whole press, then cut to the readings)."""
     base = fit.to_model(finger, "scale calibration")
     out = []
     for _d, frames, t_ns, ref in presses:
         r = replay(cfg, finger, base, frames)
         raw = r["force_contact_raw_n"]
-        fi = r["force_measured_n"] - raw
+        fi = r["model_internal_n"]  # the F_i the evaluator's correction multiplies
         load = FM.load_time(t_ns / 1e9, raw, cfg.estimator.contact_on_n)
         ok = np.isfinite(ref)
-        out.append((raw[ok], fi[ok], load[ok], ref[ok]))
+        hyst = {sp: FM.hysteresis_series(r["force_measured_n"], sp)[ok] for sp in FM.HYST_SPANS}
+        out.append((raw[ok], fi[ok], load[ok], ref[ok], hyst))
     return out
+
+
+def _fit(series: list) -> FM.ScaleFit:
+    cat = [np.concatenate([s[c] for s in series]) for c in range(4)]
+    hyst = {sp: np.concatenate([s[4][sp] for s in series]) for sp in FM.HYST_SPANS}
+    return FM.fit_scale_correction(*cat, hyst_u=hyst)
 
 
 def apply_scale(cfg, finger: int, cands: dict, presses: list) -> dict:
@@ -203,12 +220,12 @@ def apply_scale(cfg, finger: int, cands: dict, presses: list) -> dict:
                 train = [s for k, s in enumerate(series) if k != j]
                 if not train:
                     continue
-                sf = FM.fit_scale_correction(*(np.concatenate([s[c] for s in train]) for c in range(4)))
-                raw, fi, load, ref = series[j]
-                pred = corrected(raw, fi, load, sf)
+                sf = _fit(train)
+                raw, fi, load, ref, hyst = series[j]
+                pred = corrected(raw, fi, load, sf, hyst.get(sf.fsr_hyst_span))
                 sq += float(np.sum((pred - ref) ** 2))
                 cnt += ref.size
-            allf = FM.fit_scale_correction(*(np.concatenate([s[c] for s in series]) for c in range(4)))
+            allf = _fit(series)
         except ValueError as e:
             info[fam] = {"error": str(e)}
             continue
@@ -216,16 +233,19 @@ def apply_scale(cfg, finger: int, cands: dict, presses: list) -> dict:
         free_rms = fit.held_out_rms_n
         fit.gain, fit.offset_n, fit.internal_gain = allf.gain, allf.offset_n, allf.internal_gain
         fit.creep_per_decade, fit.scale_n = allf.creep_per_decade, allf.n
+        fit.fsr_hyst, fit.fsr_hyst_span = allf.fsr_hyst, allf.fsr_hyst_span
         fit.held_out_rms_n = math.sqrt(0.5 * (scale_rms ** 2 + max(free_rms, 0.0) ** 2))
         info[fam] = {"gain": allf.gain, "offset_n": allf.offset_n, "internal_gain": allf.internal_gain,
-                     "creep_per_decade": allf.creep_per_decade, "scale_readings": allf.n,
+                     "creep_per_decade": allf.creep_per_decade, "fsr_hyst": allf.fsr_hyst,
+                     "fsr_hyst_span": allf.fsr_hyst_span, "scale_readings": allf.n,
                      "scale_rms_uncorrected_n": allf.rms_before_n, "scale_rms_fit_n": allf.rms_after_n,
                      "scale_held_out_rms_n": scale_rms, "free_space_held_out_rms_n": free_rms,
                      "held_out_rms_n": fit.held_out_rms_n}
     return info
 
 
-def corrected(raw, fi, load, sf) -> np.ndarray:
+def corrected(raw, fi, load, sf, hyst_u=None) -> np.ndarray:
     """The same correction ModelEvaluator applies in contact, vectorised (for held-out errors)."""
-    out = np.where(raw > 0.0, sf.gain * raw + sf.offset_n + sf.internal_gain * np.maximum(fi, 0.0), raw)
+    r = raw / (1.0 + sf.fsr_hyst * hyst_u) if (hyst_u is not None and sf.fsr_hyst > 0.0) else raw
+    out = np.where(raw > 0.0, sf.gain * r + sf.offset_n + sf.internal_gain * np.maximum(fi, 0.0), raw)
     return out / (1.0 + sf.creep_per_decade * np.log10(1.0 + load))
