@@ -141,8 +141,8 @@ def write_models(sup_cfg, fits: dict, source: str, cands: dict | None = None) ->
     """
     gates = FM.Gates.from_config(sup_cfg.estimator)
     wanted = getattr(sup_cfg.estimator, "model_family", "auto")
-    paths = {}
-    for i, fit in fits.items():
+    install = {}
+    for i, fit in fits.items():  # decide every finger first: a rejection installs nothing
         path = sup_cfg.calibration_path(i)
         path.parent.mkdir(parents=True, exist_ok=True)
         fam_fits = (cands or {}).get(i) or {"paper": None}
@@ -165,13 +165,12 @@ def write_models(sup_cfg, fits: dict, source: str, cands: dict | None = None) ->
                                    f"nothing installed (the previous model stays): " + " | ".join(failures))
         if failures:
             say(f"[calibration] finger {i}: {failures[0]}; installing {chosen} instead")
-        f = chosen
+        install[i] = (path, models[chosen])
+    for i, (path, model) in install.items():
         if path.exists():
-            backup = backup_path(path)
-            fitting._atomic_write_text(backup, path.read_text(encoding="utf-8"))
-        fitting.save_model(models[f], path)
-        paths[i] = (path, models[f])
-    return paths
+            fitting._atomic_write_text(backup_path(path), path.read_text(encoding="utf-8"))
+        fitting.save_model(model, path)
+    return install
 
 
 def candidate_path(path: Path, family: str) -> Path:
@@ -207,6 +206,7 @@ def family_metrics(cands: dict, chosen: dict, scale_info: dict | None = None) ->
             f: {"degree": ff.degree, "r2": ff.r2, "residual_std_n": ff.residual_std_n,
                 "held_out_rms_n": ff.held_out_rms_n, "gain": ff.gain, "offset_n": ff.offset_n,
                 "internal_gain": ff.internal_gain, "creep_per_decade": ff.creep_per_decade, "scale_n": ff.scale_n,
+                "fsr_hyst": ff.fsr_hyst, "fsr_hyst_span": ff.fsr_hyst_span,
                 **({"scale": scale_info[i].get(f)} if scale_info and i in scale_info else {})}
             for f, ff in fams.items()}}
     return out
@@ -246,9 +246,28 @@ def report(results, fits: dict, extra: str = "") -> None:
                   "35 ramps to 60 kPa per finger.", "",
               "Plots: calibration-fit.png (upper row of Fig. 5), calibration-bic.png (lower row). "
               "Data: calibration-data.csv."]
+    fam = families_markdown(m)
+    if fam:
+        lines += ["", fam]
     if extra:
         lines += ["", extra]
     results.report("\n".join(lines))
+
+
+def families_markdown(m: dict) -> str:
+    """Every model family per finger (decision 0023): degree, fit, held-out error, correction."""
+    models = m.get("models") or {}
+    if not models:
+        return ""
+    L = ["Model families (BIC within a family; installed: the smallest held-out error that passes the gates):", "",
+         "| finger | family | degree | R² | held-out RMS (N) | gain | offset (N) | F_i share | creep /decade | "
+         "FSR hysteresis | installed |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for i, fm in sorted(models.items()):
+        for f, v in fm["families"].items():
+            L.append(f"| {i} | {f} | {v['degree']} | {v['r2']:.4f} | {v['held_out_rms_n']:.4f} | {v['gain']:.3f} | "
+                     f"{v['offset_n']:+.3f} | {v['internal_gain']:+.2f} | {v['creep_per_decade']:.2f} | "
+                     f"{v.get('fsr_hyst', 0.0):.2f} | {'**yes**' if f == fm['model_chosen'] else ''} |")
+    return "\n".join(L)
 
 
 def _store_fit_metrics(results, fits, paths=None):

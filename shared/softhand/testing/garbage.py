@@ -48,7 +48,8 @@ def valid_sample(cls) -> dict:
         elif k == "map":
             d[name] = {"bad_msgs": 0}
     if cls.__name__ == "CalibrationModel":
-        d.update(degree=0, coeffs=[0.0], bic=[0.0], bend_min_deg=0.0, bend_max_deg=1.0)
+        d.update(degree=0, coeffs=[0.0], bic=[0.0], bend_min_deg=0.0, bend_max_deg=1.0, coeffs_unloading=None,
+                 fsr_exponent=1.0)
     if cls is FingerCmd:
         d.update(mode="idle")
     return d
