@@ -84,7 +84,7 @@ class FingerChannel:
         self.predictor: ModelEvaluator | None = None  # swapped atomically by set_model / at idle
         self.pending: ModelEvaluator | None = None  # a new model waiting for the finger to be open and idle
         self.rezero_s = float(getattr(est, "rezero_s", 0.0))
-        self.rezero_bend_deg = float(getattr(est, "rezero_bend_deg", 3.0))
+        self.rezero_bend_deg = float(getattr(est, "rezero_bend_deg", 5.0))
         self.rezero_max_n = float(getattr(est, "rezero_max_n", 0.1))
         self.zero_n = 0.0  # free-space offset of F_m, re-zeroed while open and idle
         self.idle_s = 0.0  # how long the finger has been open and out of contact

@@ -134,7 +134,7 @@ class EstimatorSection:
     # re-zero in free space: the finger open (bend within rezero_bend_deg of the calibrated minimum) and no
     # contact for rezero_s: the residual F_c_raw becomes the offset (0: off). Limited to +-rezero_max_n
     rezero_s: float = _f(1.0, 0.0, 3600.0)
-    rezero_bend_deg: float = _f(3.0, 0.0, 90.0)
+    rezero_bend_deg: float = _f(5.0, 0.0, 90.0)
     rezero_max_n: float = _f(0.1, 0.0, 10.0)
 
 

@@ -45,3 +45,14 @@ def test_estimation_accuracy_short_run(tmp_path):
         assert r["single_error_max_n"] >= abs(r["error_n"]) - 0.02  # a mean never beats every reading by much
     for f in ("report.md", "estimation-accuracy.png", "estimation-accuracy.csv"):
         assert (out / f).exists(), f
+    # every model family side by side on the same readings (issue 19), the installed one named
+    models = m["models"]
+    assert set(models) == {"paper", "branches", "conductance", "conductance-branches"}
+    assert m["model_chosen"] in models and m["calibration"]["model_chosen"]["3"] == m["model_chosen"]
+    n = {v["n"] for v in models.values()}
+    assert len(n) == 1 and n.pop() >= m["single_error_n_samples"] - 5  # the same readings for every model
+    for v in models.values():
+        assert 0.0 <= v["single_error_rms_n"] <= v["single_error_max_n"]
+    # the installed model replayed on the raw frames reproduces the live estimates
+    assert models[m["model_chosen"]]["single_error_rms_n"] == pytest.approx(m["single_error_rms_n"], abs=0.02)
+    assert "| paper |" in (out / "report.md").read_text()

@@ -145,7 +145,9 @@ def run(sup: Supervisor, results, args) -> None:
     m = results.metrics
     m.update({"finger": finger, "reference_n": ref, "distances_mm": dists, "hold_s": hold_s,
               "tolerance_n": TOLERANCE_N})
-    m["calibration"] = ensure_calibrated(sup, results, [finger], scale=sup.is_sim)
+    # a missing model on the sim: a quick calibration, with the scale presses (per-part gain) at full
+    # duration (--duration-scale < 1 keeps the run short and skips them)
+    m["calibration"] = ensure_calibrated(sup, results, [finger], scale=sup.is_sim and sup.duration_scale >= 1.0)
     prog = Progress(len(dists), "estimation-accuracy", stop=sup.stop)
     rows, failed, singles, retries, holds = [], [], [], [], []
     for d in dists:
