@@ -103,7 +103,7 @@ class FingerChannel:
 
     def set_model(self, model: CalibrationModel | None, now: bool = False) -> None:
         """Use `model` from the next frame, or, when a model is in use and `now` is false, from the
-        first frame at which the finger is open and idle (never mid-grasp: issue 15.3)."""
+        frame after the first one at which the finger is open and idle (never mid-grasp: issue 15.3)."""
         ev = None if model is None else ModelEvaluator(model, self.contact_on_n)
         if now or self.predictor is None or ev is None:
             self.predictor, self.pending = ev, None
@@ -120,11 +120,6 @@ class FingerChannel:
         # filters can leave -2e-16 after a step to zero: clamp into the contract's ranges
         f_m = min(max(self.force_filter.update(self.force_lut[fsr_adc], dt_s), 0.0), 1000.0)
         bend = min(max(self.bend_filter.update(self.bend_lut[flex_adc], dt_s), -360.0), 360.0)
-        idle = self.is_idle(bend)
-        if idle and self.pending is not None:
-            self.predictor, self.pending = self.pending, None
-            self.zero_n = 0.0
-            self.swaps += 1
         p = self.predictor
         if p is None:
             f_i, degree, raw = 0.0, -1, f_m
@@ -133,14 +128,21 @@ class FingerChannel:
             f_adj = f_m - self.zero_n
             f_i, raw = p(f_adj if f_adj > 0.0 else 0.0, bend, dt_s)
             f_i += f_m - f_adj  # report F_m - F_c_raw, the re-zero offset included
-            if self.rezero_s > 0.0:
-                self._rezero(idle, f_m, p, bend, dt_s)
             if not math.isfinite(f_i) or not math.isfinite(raw):
                 f_i, raw = 0.0, f_m
         f_i = 1000.0 if f_i > 1000.0 else -1000.0 if f_i < -1000.0 else f_i
         raw = 1000.0 if raw > 1000.0 else -1000.0 if raw < -1000.0 else raw
         f_c = raw if raw > 0.0 else 0.0
         self._contact = self.detector.update(f_c)
+        if p is not None:
+            idle = self.is_idle(bend)  # this frame: open and out of contact
+            if self.rezero_s > 0.0:
+                self._rezero(idle, f_m, p, bend, dt_s)
+            if idle and self.pending is not None:  # a new model from the next frame on
+                self.predictor, self.pending = self.pending, None
+                self.zero_n = 0.0
+                self.idle_s = 0.0
+                self.swaps += 1
         return FingerState(
             finger=self.finger, seq=seq, t_ns=t_ns, bend_deg=bend, force_measured_n=f_m,
             force_internal_n=f_i, force_contact_n=f_c, force_contact_raw_n=raw,

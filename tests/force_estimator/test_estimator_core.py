@@ -144,7 +144,8 @@ def test_new_model_waits_until_the_finger_is_open_and_idle(cfg):
     est.step(frame(3, [600, 0, 0], [0, 0, 0]))  # released but still bent: not yet
     assert est.step(frame(4, [600, 0, 0], [0, 0, 0]))[0].force_internal_n == pytest.approx(0.5, abs=1e-6)
     assert est.model(1) is m1
-    est.step(frame(5, [100, 0, 0], [0, 0, 0]))  # open (0 deg) and out of contact: swapped
+    s = est.step(frame(5, [100, 0, 0], [0, 0, 0]))[0]  # open (0 deg) and out of contact: swapped after it
+    assert s.force_internal_n == pytest.approx(0.0, abs=1e-6)
     assert est.model(1) is m2 and est.channels[1].pending_model is None and est.channels[1].swaps == 1
     assert est.step(frame(6, [600, 0, 0], [0, 0, 0]))[0].force_internal_n == pytest.approx(1.0, abs=1e-6)
     est.set_model(1, m1, now=True)  # explicit: at once

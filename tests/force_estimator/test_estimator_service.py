@@ -148,10 +148,16 @@ def test_estimator_end_to_end(stack_factory, session, hand_id, tmp_path):
     st = bus.last_status(lambda st: st.info.get("finger1_model_pending", ""), timeout_s=6.0)
     assert "open and idle" in st.info["finger1_model_pending"]
     assert bus.roundtrip(flex, fsr)[1].force_internal_n == pytest.approx(predict(m1, got[1].bend_deg), abs=1e-9)
-    # ... and is used once the finger is open (0.4 deg) and idle
+    # ... and is used once the finger is open (0.4 deg) and idle (a few frames: the filter's memory)
     opened = ([512, 512, 512], [0, 0, 0])
-    wait_until(lambda: bus.roundtrip(*opened) and bus.roundtrip(flex, fsr)[1].force_internal_n == pytest.approx(
-        predict(m1b, got[1].bend_deg), abs=1e-9), 5.0, interval_s=0.05, what="second finger 1 model")
+    for _ in range(4):
+        bus.roundtrip(*opened)
+
+    def swapped():
+        bus.roundtrip(*opened)
+        s1 = bus.roundtrip(flex, fsr)[1]
+        return s1.force_internal_n == pytest.approx(predict(m1b, s1.bend_deg), abs=1e-9)
+    wait_until(swapped, 5.0, interval_s=0.05, what="second finger 1 model")
 
 
 def test_garbage_on_sensors_counted_service_survives(stack_factory, session, hand_id, tmp_path):

@@ -66,7 +66,7 @@ def _mutate_value(rng: random.Random, spec, v):
     if choice == 3:
         return [rng.choice(WEIRD) for _ in range(rng.randrange(0, 6))]
     if choice == 4 and spec.kind in ("ints", "floats"):
-        return list(v) + [0] * rng.randrange(1, 400)  # huge / wrong-length arrays
+        return list(v or []) + [0] * rng.randrange(1, 400)  # huge / wrong-length arrays (v nil: optional)
     if choice == 5:
         return rng.choice([float("nan"), float("inf"), -float("inf")])
     if choice == 6:
