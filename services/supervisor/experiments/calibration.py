@@ -280,11 +280,13 @@ def _store_fit_metrics(results, fits, paths=None):
     results.metrics["r2_min"] = min(f.r2 for f in fits.values())
 
 
-def scale_step(sup: Supervisor, cfg, fingers, cands: dict) -> dict:
+def scale_step(sup: Supervisor, cfg, fingers, cands: dict, results=None) -> dict:
     """`--scale`: presses on the scale, each family's correction and held-out error (scale_calibration)."""
     from . import scale_calibration as SC
 
     presses = SC.collect_presses(sup, fingers)
+    if results is not None:
+        SC.save_presses(results.out / "scale-presses.npz", presses)
     info = {}
     for i in fingers:
         info[i] = SC.apply_scale(cfg, i, cands[i], presses.get(i, []))
@@ -329,7 +331,7 @@ def run(sup: Supervisor | None, results, args) -> None:
     cands = fit_candidates(cfg, data)
     scale_info = None
     if getattr(args, "scale", False):
-        scale_info = scale_step(sup, cfg, fingers, cands)
+        scale_info = scale_step(sup, cfg, fingers, cands, results)
     src = f"softhand calibrate ({'sim' if sup.is_sim else 'hand'} {sup.hand_id}, {reps} ramps to {kpa:g} kPa, " \
           f"{'scale presses, ' if scale_info else ''}seed {args.seed}, {results.out.name})"
     paths = write_models(cfg, fits, src, cands)

@@ -30,9 +30,10 @@ SCALE_DISTANCES_MM = (22.5, 37.5, 52.5)  # between the accuracy experiment's 20.
 PRESS_TARGETS_N = (0.6, 1.4, 2.4, 3.4)  # a few forces around the 2 N reference, loading ...
 RELEASE_TARGETS_N = (2.4, 1.4)  # ... then unloading (the strip's hysteresis branch)
 STEP_PCT = 1.0  # duty step of the staircase ...
-STEP_S = 0.25  # ... every this long until the scale passes the next target
-HOLD_S = 1.2  # then held; the last part of each hold is kept
-SETTLE_S = 0.4  # readings this soon after a duty change are left out (the chamber still filling)
+STEP_S = 0.3  # ... every this long until the scale passes the next target
+HOLD_S = 1.2  # then, once settled, held and kept
+SETTLE_N = 0.03  # settled: two successive 0.3 s means of the scale within this
+STEADY_SD_N = 0.08  # a kept window whose scale readings spread more (still moving) is dropped
 FAR_MM = 500.0
 
 
@@ -57,8 +58,38 @@ def _hold(sup: Supervisor, finger: int, duty: float, hold_s: float) -> None:
         sup.sleep(0.02)
 
 
-def press_sim(sup: Supervisor, finger: int, d_mm: float, timeout_s: float = 40.0) -> tuple[object, list]:
-    """One press series at d_mm: returns (capture, [(t_start_s, t_end_s)] kept windows)."""
+def _settle(sup: Supervisor, finger: int, duty: float, max_s: float = 3.0) -> None:
+    """Hold until the scale reading stops moving (two 0.3 s means within SETTLE_N), at most max_s."""
+    t_end = time.monotonic() + max_s
+    prev = None
+    while time.monotonic() < t_end:
+        vals = []
+        t_chunk = time.monotonic() + 0.3
+        while time.monotonic() < t_chunk:
+            sup.check()
+            _send(sup, finger, duty)
+            vals.append(sup.truth().object_reading_n)
+            sup.sleep(0.02)
+        mean = sum(vals) / len(vals)
+        if prev is not None and abs(mean - prev) < SETTLE_N:
+            return
+        prev = mean
+
+
+def _window(sup: Supervisor, cap, finger: int, duty: float, windows: list) -> None:
+    _settle(sup, finger, duty)
+    t_a = cap.now_s()
+    _hold(sup, finger, duty, HOLD_S)
+    windows.append((t_a, cap.now_s()))
+
+
+def press_sim(sup: Supervisor, finger: int, d_mm: float, timeout_s: float = 60.0) -> tuple[object, list]:
+    """One press series at d_mm: returns (capture, [(t_start_s, t_end_s)] kept windows).
+
+    A ramp to the first touch (waiting at the duty cap for the chamber to fill), a small back-off,
+    then a staircase up to each of PRESS_TARGETS_N and down to RELEASE_TARGETS_N; at each force
+    the duty is held until the scale settles, then HOLD_S of readings are kept.
+    """
     from .step_response import wait_returned
 
     sup.place("scale", distance_mm=_distances(finger, d_mm), trial_seed=sup.seed())
@@ -71,32 +102,33 @@ def press_sim(sup: Supervisor, finger: int, d_mm: float, timeout_s: float = 40.0
     duty = 0.0
     with sup.capture() as cap:
         last = time.monotonic()
-        while sup.truth().object_reading_n < 0.1:  # fast approach to the first touch
+        at_cap_since = None
+        while sup.truth().object_reading_n < 0.1:  # ramp to the first touch
             sup.check()
             now = time.monotonic()
-            duty = min(duty + 30.0 * (now - last), max_duty)
+            duty = min(duty + 20.0 * (now - last), max_duty)
             last = now
             _send(sup, finger, duty)
-            if duty >= max_duty or now - t0 > timeout_s:
+            if duty >= max_duty:
+                at_cap_since = at_cap_since or now
+                if now - at_cap_since > 3.0:
+                    return cap, windows  # out of reach
+            if now - t0 > timeout_s:
                 return cap, windows
             sup.sleep(0.02)
-        duty = max(duty - 6.0, 0.0)  # the chamber's lag carried the duty past the touch
+        duty = max(duty - 2.0, 0.0)  # the chamber's lag carried the duty a little past the touch
         for target in PRESS_TARGETS_N:
             while sup.truth().object_reading_n < target and duty < max_duty and time.monotonic() - t0 < timeout_s:
                 duty = min(duty + STEP_PCT, max_duty)
                 _hold(sup, finger, duty, STEP_S)
-            t_a = cap.now_s() + SETTLE_S
-            _hold(sup, finger, duty, HOLD_S)
-            windows.append((t_a, cap.now_s()))
+            _window(sup, cap, finger, duty, windows)
             if duty >= max_duty or time.monotonic() - t0 > timeout_s:
                 break
         for target in RELEASE_TARGETS_N:
             while sup.truth().object_reading_n > target and duty > 0.0 and time.monotonic() - t0 < timeout_s:
                 duty = max(duty - STEP_PCT, 0.0)
                 _hold(sup, finger, duty, STEP_S)
-            t_a = cap.now_s() + SETTLE_S
-            _hold(sup, finger, duty, HOLD_S)
-            windows.append((t_a, cap.now_s()))
+            _window(sup, cap, finger, duty, windows)
     sup.vent_all()
     return cap, windows
 
@@ -156,7 +188,12 @@ def reference_at(cap, t_ns: np.ndarray, windows, readings=None) -> np.ndarray:
         scale = np.interp(t_s, tr["t_s"], tr["object_reading_n"])
     for j, (a, b) in enumerate(windows):
         inside = (t_s >= a) & (t_s <= b)
-        ref[inside] = scale[inside] if readings is None else readings[j]
+        if readings is None:
+            if not inside.any() or np.std(scale[inside]) > STEADY_SD_N or np.mean(scale[inside]) < 0.2:
+                continue  # moving, or off the scale: not a reference
+            ref[inside] = scale[inside]
+        else:
+            ref[inside] = readings[j]
     return ref
 
 
@@ -249,3 +286,18 @@ def corrected(raw, fi, load, sf, hyst_u=None) -> np.ndarray:
     r = raw / (1.0 + sf.fsr_hyst * hyst_u) if (hyst_u is not None and sf.fsr_hyst > 0.0) else raw
     out = np.where(raw > 0.0, sf.gain * r + sf.offset_n + sf.internal_gain * np.maximum(fi, 0.0), raw)
     return out / (1.0 + sf.creep_per_decade * np.log10(1.0 + load))
+
+
+def save_presses(path, presses: dict) -> None:
+    """The raw frames and references of every press (npz), to refit or inspect offline."""
+    arrs = {}
+    for i, lst in presses.items():
+        for k, (d, frames, t_ns, ref) in enumerate(lst):
+            p = f"f{i}_p{k}_"
+            arrs[p + "distance_mm"] = np.array([d])
+            arrs[p + "t_ns"] = t_ns
+            arrs[p + "board_us"] = np.array([f.board_us for f in frames], dtype=np.int64)
+            arrs[p + "flex_adc"] = np.array([f.flex_adc for f in frames], dtype=np.int32)
+            arrs[p + "fsr_adc"] = np.array([f.fsr_adc for f in frames], dtype=np.int32)
+            arrs[p + "reference_n"] = ref
+    np.savez_compressed(path, **arrs)
