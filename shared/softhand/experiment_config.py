@@ -195,6 +195,8 @@ class CalibrationConfig(ExperimentConfig):
     pressure_kpa: float = opt(60.0, "peak chamber pressure of each ramp", unit="kPa")
     from_data: str | None = opt(None, "refit offline from a CSV of finger,bend_deg,force_measured_n (no hand)",
                                 metavar="CSV")
+    scale: bool = opt(False, "then press each finger on the (simulated or real) scale at a few forces: per-part"
+                             " gain, and the model family chosen on held-out scale error (docs/estimation.md)")
 
 
 @ExperimentConfig.register("estimation-accuracy", module="estimation_accuracy",

@@ -102,7 +102,7 @@ def root_dir(args: ExperimentConfig, prefix: str) -> Path:
 def full_plan(args: AllConfig) -> list[tuple[str, dict]]:
     """(experiment, overrides) at the paper's sizes (None: the experiment's own paper default)."""
     return [
-        ("calibration", {"reps": args.reps}),
+        ("calibration", {"reps": args.reps, "scale": bool(args.sim)}),  # the sim: per-part gains (decision 0023)
         ("estimation-accuracy", {"distances": args.distances, "finger": args.finger}),
         ("step-response", {"reps": args.reps, "finger": args.finger}),
         ("contact-switch", {"finger": args.finger}),
