@@ -217,9 +217,23 @@ class RealFinger:
         self.th_c0 = self.th_c
 
     def shift(self, y_mm: float) -> None:
-        """The object moved y_mm nearer to this finger: contact comes earlier (linearised reach)."""
+        """The object moved y_mm nearer to this finger: contact comes earlier (linearised reach).
+
+        The contact force follows at once (the bend is the same; the indentation changed)."""
         if self.th_c != math.inf:
             self.th_c = self.th_c0 - y_mm / self.mm_per_deg
+            x = self.theta - self.th_c
+            self.in_contact = x > 0.0
+            self.force = self.ka * x + self.kb * x * x if x > 0.0 else 0.0
+
+    def force_at(self, y_mm: float) -> tuple[float, float]:
+        """(contact force N, d force / d y_mm) were the object y_mm nearer, at the present bend."""
+        if self.th_c == math.inf:
+            return 0.0, 0.0
+        x = self.theta - self.th_c0 + y_mm / self.mm_per_deg
+        if x <= 0.0:
+            return 0.0, 0.0
+        return self.ka * x + self.kb * x * x, (self.ka + 2.0 * self.kb * x) / self.mm_per_deg
 
     def set_duty(self, duty_frac: float) -> None:
         self.duty = self.pwm.set_duty(duty_frac)

@@ -39,14 +39,45 @@ from . import components as C
 from .fingers import Finger, RealFinger, contact_bend_deg, reach, reach_slope
 from .scene import ObjectModel, Scene
 
-__all__ = ["BALANCE_MAX_MM", "BALANCE_STIFFNESS_N_PER_MM", "REST_DEG", "SCALE_RESOLUTION_KG", "Finger", "Hand",
-           "RealFinger", "contact_bend_deg", "reach", "reach_slope"]
+__all__ = ["BALANCE_MAX_MM", "REST_DEG", "SCALE_RESOLUTION_KG", "Finger", "Hand",
+           "RealFinger", "contact_bend_deg", "reach", "reach_slope", "solve_balance"]
 
 _TWO_PI = 2.0 * math.pi
-BALANCE_STIFFNESS_N_PER_MM = 0.3  # three fingers' contact compliance in parallel (order of magnitude)
-BALANCE_MAX_MM = 30.0
+BALANCE_MAX_MM = 30.0  # the object never slides further than this from where it was placed
 SCALE_RESOLUTION_KG = 0.001  # the estimation-accuracy reference: a kitchen scale reading in grams
 REST_DEG = 1.0  # a finger below this bend is at rest (between repetitions)
+
+
+def solve_balance(net_at, y0: float, goal: float, y_max: float, tol_n: float = 1e-9) -> float:
+    """The y (mm) nearest y0 where net_at(y)[0] == goal, for a net force that falls with y.
+
+    `net_at(y)` returns (net force N, d net / dy N/mm). Bracketed Newton (bisection where a
+    Newton step leaves the bracket or the slope is flat), clamped to +-y_max.
+    """
+    g0 = net_at(y0)[0] - goal
+    if g0 == 0.0:
+        return y0
+    lim = y_max if g0 > 0.0 else -y_max
+    if (net_at(lim)[0] - goal) * g0 > 0.0:
+        return lim  # no balance within reach: it slides to the limit
+    lo, hi = (y0, lim) if g0 > 0.0 else (lim, y0)  # g(lo) > 0 >= g(hi)
+    y = y0
+    for _ in range(60):
+        g, dg = net_at(y)
+        g -= goal
+        if abs(g) <= tol_n:
+            return y
+        if g > 0.0:
+            lo = y
+        else:
+            hi = y
+        yn = y - g / dg if dg < 0.0 else 0.5 * (lo + hi)
+        if not lo < yn < hi:
+            yn = 0.5 * (lo + hi)
+        if hi - lo < 1e-9:
+            return yn
+        y = yn
+    return y
 
 
 class Hand:
@@ -285,27 +316,38 @@ class Hand:
     def _balance(self) -> None:
         """The object slides across (towards finger 3 is +y) until F1 + F2 and F3 balance.
 
-        On the table, friction mu m g holds it against a small imbalance; lifted, nothing does.
-        Quasi-static relaxation: each step moves it a tenth of the way that the fingers' own
-        compliance (about 0.1 N/mm each) would need.
+        On the table, friction mu m g holds it against a small imbalance (it slides until the
+        imbalance is down to mu m g); lifted, nothing does. The object is light (a few grams
+        between contacts of up to ~60 N/mm: its own resonance is far above the 1 kHz step), so
+        it is quasi-static: each step it moves to where the forces balance with the fingers'
+        bends as they are, found by a bracketed Newton search (the imbalance falls monotonically
+        with y). The first version moved it a fixed tenth of a 0.3 N/mm guess each step: on a
+        stiff object (the eggshell, 20 N/mm) that step overshoots and diverges once the table's
+        friction is gone (docs/sim.md, "Object balance").
         """
         f1, f2, f3 = self.f1, self.f2, self.f3
         if not (f1.in_contact or f2.in_contact or f3.in_contact):
             return
+        y0 = self._y_mm
         net = f1.force + f2.force - f3.force
         hold = 0.0 if self.lifted else self.mu * self.mass * self.scene.arm.g_m_s2
-        if net > hold:
-            net -= hold
-        elif net < -hold:
-            net += hold
-        else:
+        if -hold <= net <= hold:
             return
-        y = self._y_mm + 0.1 * net / BALANCE_STIFFNESS_N_PER_MM
-        y = max(-BALANCE_MAX_MM, min(BALANCE_MAX_MM, y))
+        goal = hold if net > 0.0 else -hold
+        y = solve_balance(self._net_at, y0, goal, BALANCE_MAX_MM)
+        if y == y0:
+            return
         self._y_mm = y
         f3.shift(y)
         f1.shift(-y)
         f2.shift(-y)
+
+    def _net_at(self, y_mm: float) -> tuple[float, float]:
+        """(F1 + F2 - F3, its derivative per mm) with the object at y_mm and the bends as they are."""
+        a, da = self.f1.force_at(-y_mm)
+        b, db = self.f2.force_at(-y_mm)
+        c, dc = self.f3.force_at(y_mm)
+        return a + b - c, -da - db - dc
 
     def _objects_step(self) -> None:
         """Squeeze, yield and break, lift, shake and slip (the same for every profile)."""

@@ -269,6 +269,33 @@ def test_cup_slides_until_forces_balance_and_placement_jitters():
     assert all(abs(d[2] - nominal[2]) <= REAL.objects["plastic-cup"].placement_jitter_mm for d in dists)
 
 
+def test_stiff_object_stays_balanced_when_lifted():
+    # the eggshell (20 N/mm) squeezed, then lifted: the table's friction is gone and nothing but the
+    # balance holds it; the first version's fixed relaxation step diverged here (the net force
+    # doubled with alternating sign every 1 ms step and the shell dropped within 10 ms)
+    h = run(hand(obj="eggshell", trial_seed=5), [60.0, 60.0, 70.0], 2.5)
+    assert all(f.in_contact for f in h.fingers) and h.f3.force > 0.2
+    h.action("lift-shake", 0.3, 1.0, seed=3)
+    nets = []
+    for _ in range(200):
+        h.step()
+        nets.append(abs(h.f1.force + h.f2.force - h.f3.force))
+    assert not h.dropped and all(f.in_contact for f in h.fingers)
+    assert max(nets) < 1e-6
+    assert h.max_squeeze < 1.5 * h.f3.force
+
+
+def test_solve_balance_finds_the_nearest_balance():
+    from softhand_services.sim_board.physics import solve_balance
+    k = 60.0  # N/mm: F1 + F2 - F3 = 1 N at y = 0, falling with y; a contact lost beyond y = 0.5
+    def net(y):
+        return (max(0.0, 2.0 - k * y) - 1.0, -k if y < 2.0 / k else 0.0)
+    y = solve_balance(net, 0.0, 0.0, 30.0)
+    assert net(y)[0] == pytest.approx(0.0, abs=1e-9) and y == pytest.approx(1.0 / k)
+    assert solve_balance(net, 0.0, 0.5, 30.0) == pytest.approx(0.5 / k)  # friction holds 0.5 N
+    assert solve_balance(lambda y: (5.0, 0.0), 0.0, 0.0, 30.0) == 30.0  # nothing balances it: the limit
+
+
 def test_realistic_is_deterministic():
     def trace(seed):
         h = hand(seed=seed, obj="paper-cup", trial_seed=4)
