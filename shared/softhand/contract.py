@@ -399,7 +399,7 @@ class CalibrationModel(Message):
         if branched != (self.coeffs_unloading is not None):
             raise ContractError(f"coeffs_unloading: family {fam} "
                                 f"{'needs' if branched else 'takes no'} unloading coefficients")
-        if branched and len(self.coeffs_unloading) != self.degree + 1:
+        if self.coeffs_unloading is not None and len(self.coeffs_unloading) != self.degree + 1:
             raise ContractError(f"coeffs_unloading: degree {self.degree} needs {self.degree + 1} coefficients")
         if fam in (ModelFamily.PAPER, ModelFamily.BRANCHES) and self.fsr_exponent not in (None, 1.0):
             raise ContractError(f"fsr_exponent: family {fam} works on force (1.0), got {self.fsr_exponent}")
