@@ -106,6 +106,13 @@ def test_tests_and_tools_import_packages_and_their_own_helpers_only():
     assert not bad, bad
 
 
+def test_no_module_of_the_library_or_the_services_is_over_500_lines():
+    """One job per file (issue 13): a module that grows past 500 lines is split, its pieces re-exported."""
+    long = {str(p.relative_to(REPO)): n for root in (LIB, SERVICES) for p in _py(root)
+            if (n := len(p.read_text().splitlines())) > 500}
+    assert not long, long
+
+
 def test_nobody_edits_sys_path():
     bad = []
     for root in (LIB, SERVICES, REPO / "tests", REPO / "tools"):

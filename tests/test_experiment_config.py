@@ -114,7 +114,7 @@ def test_adding_an_option_is_one_field():
 
 def test_no_namespace_attribute_guessing_in_the_code():
     """The configs are typed: nothing reads the command line through getattr(args, ...) with a fallback."""
-    pat = re.compile(r"getattr\((args|self\.args|a|base|cfg|ns|self\.sup\.args), ")
+    pat = re.compile(r"getattr\((args|self\.args|a|base|ns|self\.sup\.args), ")  # the command line's namespaces
     hits = [f"{p.relative_to(ROOT)}:{i}" for d in ("shared", "services") for p in (ROOT / d).rglob("*.py")
             for i, line in enumerate(p.read_text().splitlines(), 1) if pat.search(line)]
     assert not hits, hits

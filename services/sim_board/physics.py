@@ -36,11 +36,8 @@ import numpy as np
 from softhand import sensors
 
 from . import components as C
-from .fingers import Finger, RealFinger, contact_bend_deg, reach, reach_slope
+from .fingers import Finger, RealFinger, contact_bend_deg, reach, reach_slope  # noqa: F401 (re-exported)
 from .scene import ObjectModel, Scene
-
-__all__ = ["BALANCE_MAX_MM", "REST_DEG", "SCALE_RESOLUTION_KG", "Finger", "Hand",
-           "RealFinger", "contact_bend_deg", "reach", "reach_slope", "solve_balance"]
 
 _TWO_PI = 2.0 * math.pi
 BALANCE_MAX_MM = 30.0  # the object never slides further than this from where it was placed

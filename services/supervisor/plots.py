@@ -122,3 +122,10 @@ def contact_switch(t_duty, duty, t_force, force, target_n, force_interval, settl
     a2.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
     return fig
+
+
+def target_trace(t, cmds):
+    tgt = np.zeros_like(t)
+    for t_cmd, target in cmds:
+        tgt[t >= t_cmd] = target
+    return tgt

@@ -354,13 +354,6 @@ def finger_plan(finger: int, profiles: list[str], parallel: bool) -> list[dict[i
     return [{finger: profiles[0], PARALLEL_FINGER[finger]: profiles[1]}]
 
 
-def target_trace(t, cmds):
-    tgt = np.zeros_like(t)
-    for t_cmd, target in cmds:
-        tgt[t >= t_cmd] = target
-    return tgt
-
-
 def run(sup: Supervisor, results, args: StepResponseConfig) -> None:
     finger = args.finger
     reps = args.reps
@@ -412,7 +405,7 @@ def run(sup: Supervisor, results, args: StepResponseConfig) -> None:
         tr = reps_out[0]["_trace"]
         t0 = tr["cmds"][0][0] - 1.0
         sel = tr["t"] >= t0
-        fig = plots.step_response(tr["t"][sel] - t0 - 1.0, tr["force"][sel], target_trace(tr["t"][sel], tr["cmds"]),
+        fig = plots.step_response(tr["t"][sel] - t0 - 1.0, tr["force"][sel], plots.target_trace(tr["t"][sel], tr["cmds"]),
                                   duty=(tr["duty_t"][tr["duty_t"] >= t0] - t0 - 1.0, tr["duty"][tr["duty_t"] >= t0]),
                                   true_force=(tr["true_t"][tr["true_t"] >= t0] - t0 - 1.0,
                                               tr["true"][tr["true_t"] >= t0]) if sup.is_sim else None,
