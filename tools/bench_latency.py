@@ -233,8 +233,8 @@ def analyse(log_base: str, t_from_ns: int, frames: int, rate: int) -> dict:
 def baseline(rate: int, frames: int, serialise: bool) -> dict:
     """The same code as the bus path, called in one process, paced at min(1/rate, 2 ms)."""
     from softhand.control import FingerLogic
+    from softhand.estimator import Estimator
     from softhand_services.board_io.main import encode_sensor_frame
-    from softhand_services.force_estimator.core import Estimator
 
     cfg = load_hand()
     cfg.rates.sensor_hz = rate

@@ -1,7 +1,7 @@
 """The whole control chain in one process, faster than real time, on the simulator's physics.
 
     sim physics (services/sim_board/physics.Hand, the scene file) -> sensor ADC at
-    rates.sensor_hz -> the estimator (services/force_estimator/core.Estimator, with a
+    rates.sensor_hz -> the estimator (softhand.estimator.Estimator, with a
     model fitted here by the project's own BIC fit from free-space ramps) -> the
     finger's FingerLogic (softhand.control) -> a valve dead time -> Hand.set_duty.
 
@@ -25,8 +25,8 @@ from softhand import sensors
 from softhand.config import GainProfile, load_hand
 from softhand.contract import FingerCmd, SensorFrame
 from softhand.control import FingerLogic
+from softhand.estimator import Estimator
 from softhand.fitting import fit_internal_force
-from softhand_services.force_estimator.core import Estimator
 from softhand_services.sim_board.physics import Hand
 from softhand_services.sim_board.scene import load_scene
 

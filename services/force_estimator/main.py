@@ -25,10 +25,10 @@ import zenoh
 from softhand import realtime
 from softhand.bus import LatencyLog, Node, decoder
 from softhand.contract import FINGERS
+from softhand.estimator import Estimator
 from softhand.force_models import Gates
 from softhand.topics import TOPICS
 
-from .core import Estimator
 from .models import ModelWatcher
 
 log = logging.getLogger("force-estimator")

@@ -10,8 +10,8 @@ import pytest
 
 from softhand.config import load_hand
 from softhand.contract import SensorFrame
+from softhand.estimator import Estimator, clip_finite
 from softhand.fitting import fit_internal_force, predict
-from softhand_services.force_estimator.core import Estimator, clip_finite
 
 
 def fake_fsr(adc, c):

@@ -2,7 +2,7 @@
 
 Each selected finger presses the (simulated or real) kitchen scale at a few distances, in a
 staircase of duty that stops at a few forces (PRESS_TARGETS_N). Every raw sensor frame of the
-presses is replayed through the estimator's own pipeline (force_estimator.core) with each
+presses is replayed through the estimator's own pipeline (softhand.estimator) with each
 candidate family's uncorrected model, and `softhand.force_models.fit_scale_correction` fits the
 family's gain, offset, flattened-strip share and creep against the scale at the same moments.
 The family is then chosen on held-out error: each press distance is left out in turn.
@@ -161,7 +161,7 @@ def press_operator(sup: Supervisor, finger: int, d_mm: float) -> tuple[object, l
 
 def replay(cfg, finger: int, model, frames) -> dict[str, np.ndarray]:
     """Run recorded SensorFrames through the estimator's pipeline with `model`: per-frame arrays."""
-    from softhand_services.force_estimator.core import Estimator
+    from softhand.estimator import Estimator
 
     est = Estimator(cfg, fingers=(finger,))
     est.set_model(finger, model, now=True)

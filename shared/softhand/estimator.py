@@ -21,9 +21,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from softhand.contract import FINGERS, CalibrationModel, FingerState, SensorFrame
-from softhand.filters import ContactDetector, FrameClock, make_filter
-from softhand.force_models import ModelEvaluator
+from .contract import FINGERS, CalibrationModel, FingerState, SensorFrame
+from .filters import ContactDetector, FrameClock, make_filter
+from .force_models import ModelEvaluator
 
 LUT_SIZE = 1024  # the contract carries 10-bit ADC counts (0..1023)
 
