@@ -236,6 +236,9 @@ def test_gain_change_by_command_is_bumpless():
     (FingerCmd("force", target_n=None), "needs target_n"),
     (FingerCmd("duty"), "needs duty_pct"),
     (FingerCmd("force", target_n=True), "not a finite"),
+    (FingerCmd("force", target_n=1.0, kp=100.5), "max_cmd_kp_pct_per_n"),  # issue 15: gains bounded by the config
+    (FingerCmd("force", target_n=1.0, ki=1e5), "max_cmd_ki_pct_per_n_s"),
+    (FingerCmd("force", target_n=1.0, kp=1.5, law="positional-fraction"), "max_cmd_kp_pct_per_n"),  # 150 %/N
 ])
 def test_command_validation_rejects_and_never_applies(cmd, why):
     lg = logic()
@@ -250,6 +253,17 @@ def test_command_validation_rejects_and_never_applies(cmd, why):
     assert o.mode == "duty" and o.duty_pct == 20.0 and (lg.pi.kp, lg.pi.ki) == gains
     assert o.event.startswith("rejected") and why in o.event
     assert lg.counters["cmds_rejected"] == 1
+
+
+def test_gains_at_the_config_bound_are_accepted_and_out_of_bound_ones_counted():
+    lg = logic()
+    c = Clock(lg)
+    c.step(force=1.0)
+    assert lg.command(FingerCmd("force", target_n=2.0, kp=100.0, ki=1000.0), c.t).accepted
+    assert lg.command(FingerCmd("force", target_n=2.0, kp=255.0, law="positional-counts"), c.t).accepted  # 100 %/N
+    r = lg.command(FingerCmd("force", target_n=2.0, kp=256.0, law="positional-counts"), c.t)
+    assert not r.accepted and "100.39" in r.reason and "hand config" in r.reason
+    assert lg.counters["gains_out_of_bounds"] == 1 and lg.pi.kp == 255.0
 
 
 def test_hard_limit_fault_latches_until_reset():

@@ -189,7 +189,8 @@ class FingerController:
                 "steps": self.steps, "deadline_misses": self.loop.misses, "ticks": self.loop.ticks,
                 "cmds_accepted": lg.counters["cmds_accepted"], "cmds_rejected": lg.counters["cmds_rejected"],
                 "stale_vents": lg.counters["stale_vents"], "faults": lg.counters["faults"],
-                "hard_limit_trips": lg.counters["hard_limit_trips"], **lg.guard.counters})
+                "hard_limit_trips": lg.counters["hard_limit_trips"],
+                "gains_out_of_bounds": lg.counters["gains_out_of_bounds"], **lg.guard.counters})
         lat = list(self.latency_ms)
         self.node.info.update({
             "mode": lg.mode, "target_n": lg.target_n, "duty_pct": lg.duty_pct, "fault": lg.fault,

@@ -112,6 +112,10 @@ class LimitsSection:
     # bend and FSR exactly unchanged this long while the duty moves >= 5 %: latched fault. 0 = off (the default
     # until every synthetic test feed carries sensor noise; real and simulated sensors always do)
     frozen_s: float = _f(0.0, 0.0, 600.0)
+    # gains a FingerCmd may set (the profile's own gains are the config's): in duty-% per N and per N*s, i.e.
+    # the law's units times its duty-% per unit (counts 100/255, fraction 100), so one bound fits every law
+    max_cmd_kp_pct_per_n: float = _f(100.0, 0.0, 1e4)
+    max_cmd_ki_pct_per_n_s: float = _f(1000.0, 0.0, 1e5)
 
 
 @dataclass

@@ -35,7 +35,7 @@ __all__ = [
     "ALL_MESSAGES", "FINGERS", "MAX_PAYLOAD_BYTES", "N_FINGERS", "SCHEMA_VERSION", "BoardStatus",
     "CalibrationModel", "ContractError", "F", "FingerCmd", "FingerControl", "FingerDuty", "FingerState",
     "Keys", "LAWS", "Law", "LinkState", "Message", "Mode", "ObjectKind", "SensorFrame", "ServiceStatus", "SimAction",
-    "SimActionKind", "SimScene", "SimTruth", "unpack",
+    "SimActionKind", "SimScene", "SimTruth", "SensorKind", "SensorFaultKind", "SENSORS", "SENSOR_FAULTS", "unpack",
 ]
 
 N_FINGERS = 3
@@ -72,6 +72,24 @@ class SimActionKind(StrEnum):
     LIFT_SHAKE = "lift-shake"
     LOWER = "lower"
     RELEASE_OBJECT = "release-object"
+    SENSOR_FAULT = "sensor-fault"  # break a sensor's wiring (tests of the plausibility checks, issue 15)
+
+
+class SensorKind(StrEnum):
+    """A finger's sensors (sim/action sensor-fault)."""
+
+    FSR = "fsr"
+    FLEX = "flex"
+    PRESSURE = "pressure"
+
+
+class SensorFaultKind(StrEnum):
+    """open: wire off; short: sensor bridged; stuck: the reading frozen; clear: intact again."""
+
+    OPEN = "open"
+    SHORT = "short"
+    STUCK = "stuck"
+    CLEAR = "clear"
 
 
 # the string tuples older code reads
@@ -79,6 +97,8 @@ MODES = tuple(m.value for m in Mode)
 LINK_STATES = tuple(m.value for m in LinkState)
 OBJECTS = tuple(m.value for m in ObjectKind)
 SIM_ACTIONS = tuple(m.value for m in SimActionKind)
+SENSORS = tuple(m.value for m in SensorKind)
+SENSOR_FAULTS = tuple(m.value for m in SensorFaultKind)
 
 
 class Law(StrEnum):
@@ -399,12 +419,27 @@ class SimScene(Message):
 
 @message
 class SimAction(Message):
-    """sim/action: move the simulated arm: lift 30 cm and shake, lower, or drop the object."""
+    """sim/action: move the simulated arm (lift 30 cm and shake, lower, drop the object), or break a sensor."""
 
-    action: Annotated[SimActionKind, "move the simulated arm"]
+    action: Annotated[SimActionKind, "move the simulated arm, or `sensor-fault`"]
     height_m: Annotated[float, Range(0.0, 2.0), Unit("m"), "lift height"] = 0.3
     shake_s: Annotated[float, Range(0.0, 60.0), Unit("s"), "how long to shake"] = 2.0
     seed: Annotated[Count, "shake pattern seed"] = 0
+    # sensor-fault (issue 15): what the board reads from a broken sensor (services/sim_board/wiring.py)
+    finger: Annotated[int, Range(0, N_FINGERS), "sensor-fault: the finger (1..3); 0 with other actions"] = 0
+    sensor: Annotated[SensorKind | None, "sensor-fault: which sensor; absent with `clear`: all of the finger's"] = None
+    fault: Annotated[SensorFaultKind | None, "sensor-fault: `open`, `short`, `stuck`, or `clear` (latched "
+                                             "faults stay latched: `reset` the finger too)"] = None
+
+    def _post_validate(self) -> None:
+        if self.action != "sensor-fault":
+            return
+        if not 1 <= self.finger <= N_FINGERS:
+            raise ContractError(f"sensor-fault needs finger 1..{N_FINGERS}, not {self.finger}")
+        if self.fault is None:
+            raise ContractError("sensor-fault needs fault (open, short, stuck or clear)")
+        if self.sensor is None and self.fault != "clear":
+            raise ContractError(f"sensor-fault {self.fault} needs sensor (fsr, flex or pressure)")
 
 
 @message

@@ -288,7 +288,8 @@ class FingerLogic:
     gain_scale: float = 1.0
     _events: list[str] = field(default_factory=list)
     counters: dict = field(default_factory=lambda: {
-        "cmds_accepted": 0, "cmds_rejected": 0, "stale_vents": 0, "faults": 0, "hard_limit_trips": 0})
+        "cmds_accepted": 0, "cmds_rejected": 0, "stale_vents": 0, "faults": 0, "hard_limit_trips": 0,
+        "gains_out_of_bounds": 0})
     _last_pi: PIOut | None = None
     guard: CommandGuard = field(init=False)  # replay, age and lease rules (softhand.leases)
     plaus: Plausibility = field(init=False)  # sensor and wind-up plausibility (softhand.plausibility)
@@ -325,6 +326,9 @@ class FingerLogic:
             v = getattr(cmd, name)
             if v is not None and v < 0:
                 return f"{name}={v:g} is negative"
+        why = self._gain_bounds(cmd)
+        if why:
+            return why
         if cmd.mode in ("force", "approach") and cmd.target_n is None:
             return f"mode {cmd.mode} needs target_n"
         if cmd.mode == "duty" and cmd.duty_pct is None:
@@ -335,6 +339,21 @@ class FingerLogic:
             if self.stale:
                 return "no fresh finger state (stale-state): the controller will not actuate"
         return self.guard.check(cmd)
+
+    def _gain_bounds(self, cmd: FingerCmd) -> str:
+        """Gains from a command stay within the hand config's limits (in duty-% units of the law they run under)."""
+        if cmd.kp is None and cmd.ki is None:
+            return ""
+        law = cmd.law if cmd.law is not None else self.pi.law
+        unit = law_parts(law)[1]
+        lim = self.limits
+        for name, v, what in (("kp", cmd.kp, "max_cmd_kp_pct_per_n"), ("ki", cmd.ki, "max_cmd_ki_pct_per_n_s")):
+            bound = getattr(lim, what, math.inf)
+            if v is not None and v * unit > bound:
+                self.counters["gains_out_of_bounds"] += 1
+                return (f"{name}={v:g} ({law}: {v * unit:g} duty-% units) above limits.{what}={bound:g}: "
+                        "gains from a command are bounded by the hand config")
+        return ""
 
     def command(self, cmd: FingerCmd, now: float) -> CmdResult:
         reason = self.validate(cmd)
