@@ -26,11 +26,13 @@ import time
 from softhand import protocol as p
 from softhand.bus import LatencyLog, Node
 from softhand.contract import FINGERS, BoardStatus, FingerCmd, FingerDuty, SensorFrame
+from softhand.plausibility import PressureWatch
 from softhand.sensors import pressure_adc_to_kpa
 from softhand.topics import TOPICS
 
 from .hardware import LINK_ERRORS, BoardHardware, LinkError, SeqUnwrapper, resolve_port
-from .state import DutyTable, LatencyStats
+from .state import DutyTable, LatencyStats, WriterGate
+from .writers import WriterWatch, source_zid
 
 log = logging.getLogger("board-io")
 
@@ -93,17 +95,30 @@ class BoardIo:
         self._last_change_key = None
         self._rate_mark = (time.monotonic(), 0)
 
-        self.sub_duty = self.node.subscribe(TOPICS.finger_duty, self._on_duty)  # every finger
+        # one writer per finger (issue 15): the session holding alive/finger-controller-<i>, newer seq each time
+        self.gate = WriterGate(self.n)
+        self._writers_changed = False
+        self.writers = WriterWatch(self.node.session, self.keys, self.gate, self.stop.event, self.node.count,
+                                   on_change=self._on_writers)
+        self.pwatch = [PressureWatch(c.adc_max, frozen_s=cfg.limits.frozen_s) for c in self._circuits]
+        self.sensor_fault_reason = ""
+        self.sub_duty = self.node.subscribe(TOPICS.finger_duty, self._on_duty, pass_sample=True)  # every finger
         self.sub_cmds = [self.node.subscribe(TOPICS.finger_cmd, lambda m, i=i: self._on_cmd(i, m), finger=i)
                          for i in FINGERS]
         self.io_thread = threading.Thread(target=self._io_loop, name="board-io-serial", daemon=True)
 
     # ============================================================ bus -> board
-    def _on_duty(self, msg: FingerDuty) -> None:
+    def _on_duty(self, msg: FingerDuty, sample) -> None:
         """A duty, decoded and validated by the Node, its `finger` checked against the key."""
         t_recv = time.time_ns()
         finger = msg.finger
         self.node.count("duties_received")
+        why = self.gate.check(finger, source_zid(sample), msg.seq, msg.t_pub_ns)
+        if why:  # never applied: not the finger's controller, or not newer than its last duty
+            self.node.rlog(logging.WARNING, "writer", f"finger {finger}: duty {msg.duty_pct:g} % refused ({why}): "
+                                                      f"only the session holding alive/finger-controller-{finger} "
+                                                      "writes, each duty newer than the last")
+            return
         self.duties.set(finger, 0.0 if msg.mode == "idle" else msg.duty_pct, time.monotonic_ns())
         if self._closing:
             return
@@ -119,10 +134,18 @@ class BoardIo:
                 if 0 <= lat < 10_000_000_000:
                     self.lat_pub.add(lat)
 
+    def _on_writers(self) -> None:
+        self._writers_changed = True  # status/board-io (info writer_<i>) goes out at once: tests wait on it
+        self._dirty = True
+
     def _on_cmd(self, finger: int, msg: FingerCmd) -> None:
         """`reset` on finger/<i>/cmd clears that finger's latched board trip (CLEAR frame)."""
         if msg.mode != "reset":
             return
+        if self.duties.clear_fault(finger):
+            self.pwatch[finger - 1].reset()
+            self._dirty = True
+            log.info("finger %d: reset: sensor fault cleared", finger)
         bs = self.board_status
         if bs is not None and finger <= len(bs.trip) and bs.trip[finger - 1] and self.link == "up":
             if self.hw.write_clear(1 << (finger - 1)):
@@ -269,6 +292,7 @@ class BoardIo:
         for adc, c in zip(m.pressure_adc, self._circuits):
             v = pressure_adc_to_kpa(adc, c)
             kpa.append(-200.0 if v < -200.0 else 1000.0 if v > 1000.0 else v)
+        self._check_pressure(m.pressure_adc)
         try:
             self.pub_sensors.put(encode_sensor_frame(seq, t_ns, m.board_us, m.flex_adc, m.fsr_adc, m.pressure_adc, kpa))
         except Exception as e:  # the bus is best effort; the serial side carries on
@@ -278,6 +302,19 @@ class BoardIo:
         self.sensor_frames += 1
         if self.sens_log is not None:
             self.sens_log.add(seq, t_ns, time.time_ns())
+
+    def _check_pressure(self, adc) -> None:
+        """The pressure inputs' plausibility (the controllers never see pressure): a fault vents the finger now
+        (a duty write) and latches it until `reset`."""
+        now = time.monotonic()
+        for i, (w, a) in enumerate(zip(self.pwatch, adc)):
+            why = w.step(now, a, self._applied_pct[i])
+            if why and self.duties.fault(i + 1, why):
+                self.node.count("sensor_faults")
+                self.sensor_fault_reason = f"finger {i + 1}: {why}"[:1024]
+                log.warning("finger %d: %s: vented, latched until reset", i + 1, why)
+                self._dirty = True
+                self._write_duties(force=True)
 
     # ============================================================ status
     def board_status_msg(self) -> BoardStatus:
@@ -300,12 +337,15 @@ class BoardIo:
             board_trip=list(bs.trip) if bs and len(bs.trip) == self.n else [0] * self.n,
             held=[int(h) for h in self.duties.held],
             duty_rejected=self.duties.held_refused,
+            writer_rejected=self.gate.total_rejected,
+            sensor_fault=[int(bool(f)) for f in self.duties.faulted],
+            sensor_fault_reason=self.sensor_fault_reason,
         )
 
     def _change_key(self, m: BoardStatus):
         return (m.link, m.firmware, m.board_kind, m.sensor_rate_hz, m.frames_bad, m.seq_gaps, m.reconnects,
                 m.stale_vents, m.board_watchdog_trips, m.board_watchdog_vented, m.bus_bad_msgs, m.last_error,
-                tuple(m.duty_pct), tuple(m.board_trip), tuple(m.held))
+                tuple(m.duty_pct), tuple(m.board_trip), tuple(m.held), tuple(m.sensor_fault))
 
     def publish_status(self, now: float) -> None:
         period = 1.0 / self.cfg.rates.status_hz
@@ -326,7 +366,8 @@ class BoardIo:
             self.pub_status.put(m)
         except Exception as e:
             self.node.rlog(logging.WARNING, "status", f"board status publish failed: {e}")
-        if due:
+        if due or self._writers_changed:
+            self._writers_changed = False
             self._service_status(now)
 
     def _service_status(self, now: float) -> None:
@@ -340,10 +381,12 @@ class BoardIo:
                 reconnects=self.reconnects, connect_failures=self.connect_failures,
                 stale_vents=self.duties.stale_vents, duty_clamped=self.duties.clamped,
                 duty_held_refused=self.duties.held_refused,
+                **{f"writer_rejected_{k}": v for k, v in self.gate.rejected.items()},
                 adc_out_of_range=self.adc_out_of_range, duty_frames_written=self.hw.frames_written,
                 **{f"bad_{k}": v for k, v in dict(c.by_kind).items()})
         info = self.node.info
-        info.update(held=list(self.duties.held_reason))
+        info.update({f"held_{i}": r for i, r in enumerate(self.duties.held_reason, 1)})
+        info.update({f"writer_{i}": o or "" for i, o in enumerate(self.gate.owners, 1)})
         info.update(port=self.port, link=self.link, last_error=self.last_error, board_kind=self.hw.info.board_kind,
                     firmware=self.hw.info.firmware,
                     sensor_hz_measured=round((self.sensor_frames - n0) / max(1e-6, now - t0), 1))
@@ -377,6 +420,7 @@ class BoardIo:
     def shutdown(self) -> None:
         with self._dlock:
             self._closing = True
+        self.writers.close()
         for sub in (self.sub_duty, *self.sub_cmds):
             try:
                 sub.undeclare()

@@ -30,6 +30,7 @@ class DutyTable:
         self.stale = [False] * n_fingers
         self.held = [True] * n_fingers  # from start: the board boots unarmed too
         self.held_reason = ["start"] * n_fingers
+        self.faulted = [""] * n_fingers  # a sensor fault board-io saw: held until `reset`, not until a 0
         self.stale_vents = 0
         self.held_refused = 0  # non-zero duties answered with 0 because the finger was held
         self.clamped = 0
@@ -45,8 +46,9 @@ class DutyTable:
         with self._lock:
             i = finger - 1
             if d == 0.0:
-                self.held[i] = False
-                self.held_reason[i] = ""
+                if not self.faulted[i]:
+                    self.held[i] = False
+                    self.held_reason[i] = ""
             elif self.held[i]:
                 self.held_refused += 1
             self.duty[i] = d
@@ -62,6 +64,24 @@ class DutyTable:
             self.held_reason[i] = reason
             return new
 
+    def fault(self, finger: int, reason: str) -> bool:
+        """Vent finger and latch `reason` until `clear_fault` (a `reset`); True if newly faulted."""
+        with self._lock:
+            i = finger - 1
+            new = not self.faulted[i]
+            self.faulted[i] = reason
+            self.held[i] = True
+            self.held_reason[i] = reason
+            return new
+
+    def clear_fault(self, finger: int) -> bool:
+        """`reset`: the fault latch goes; the finger stays held until its controller sends 0 (it does, idle)."""
+        with self._lock:
+            i = finger - 1
+            was = bool(self.faulted[i])
+            self.faulted[i] = ""
+            return was
+
     def vent_all(self, reason: str = "reconnect") -> None:
         """Forget every duty (reconnect, shutdown) and hold every finger: only a fresh 0 re-arms."""
         with self._lock:
@@ -69,7 +89,7 @@ class DutyTable:
             self.arrived_ns = [None] * self.n
             self.stale = [False] * self.n
             self.held = [True] * self.n
-            self.held_reason = [reason] * self.n
+            self.held_reason = [f or reason for f in self.faulted]
 
     def applied(self, now_ns: int) -> list[float]:
         """Duty % per finger as it should be on the valves now (stale -> 0)."""
@@ -102,6 +122,59 @@ class DutyTable:
         with self._lock:
             ts = [t + self.stale_ns for t, s in zip(self.arrived_ns, self.stale) if t is not None and not s]
         return min(ts) if ts else None
+
+
+class WriterGate:
+    """One writer per finger: a duty counts only from the session that holds `alive/finger-controller-<i>`.
+
+    `owner(finger, zid)` is fed from board-io's liveliness subscription (None: no controller).
+    `check` accepts a duty whose source session is the owner and whose (seq, t_pub_ns) is above
+    the last one accepted from it: the seq of the state it answers never goes back, and repeats
+    of one seq (keep-alives, command steps) carry a newer publish time. A new owner starts afresh.
+    Everything else is rejected and counted by reason; a rejected duty never reaches the table.
+    """
+
+    REASONS = ("no_owner", "no_source", "not_owner", "replay")
+
+    def __init__(self, n_fingers: int):
+        self.n = n_fingers
+        self.owners: list[str | None] = [None] * n_fingers
+        self._last: list[tuple[int, int] | None] = [None] * n_fingers
+        self.rejected = dict.fromkeys(self.REASONS, 0)
+        self._lock = threading.Lock()
+
+    def owner(self, finger: int, zid: str | None) -> None:
+        with self._lock:
+            i = finger - 1
+            if self.owners[i] != zid:
+                self.owners[i] = zid
+                self._last[i] = None
+
+    def check(self, finger: int, src: str | None, seq: int, t_pub_ns: int) -> str:
+        """'' when accepted (and remembered), else the reason (counted)."""
+        with self._lock:
+            i = finger - 1
+            own = self.owners[i]
+            if own is None:
+                why = "no_owner"
+            elif src is None:
+                why = "no_source"
+            elif src != own:
+                why = "not_owner"
+            else:
+                key = (seq, t_pub_ns)
+                last = self._last[i]
+                if last is not None and key <= last:
+                    why = "replay"
+                else:
+                    self._last[i] = key
+                    return ""
+            self.rejected[why] += 1
+            return why
+
+    @property
+    def total_rejected(self) -> int:
+        return sum(self.rejected.values())
 
 
 class LatencyStats:

@@ -64,7 +64,8 @@ class FingerController:
         self._ctl_key: tuple | None = None  # what the last FingerControl said (mode, contact, fault, ...)
         self._ctl_t = -1e9
         self.latency_ms: deque[float] = deque(maxlen=2048)  # sensor frame t_ns -> duty t_pub_ns
-        self.pub_duty = node.publisher(TOPICS.finger_duty, finger=finger)
+        # stamped with this session's id: board-io applies a finger's duty only from its token holder (0015)
+        self.pub_duty = node.publisher(TOPICS.finger_duty, finger=finger).stamp_source()
         self.pub_control = node.publisher(TOPICS.finger_control, finger=finger)
         self.sub_cmd = node.subscribe(TOPICS.finger_cmd, self._on_cmd, finger=finger)
         # the same command as a query: the client gets this command's own verdict (docs/bus.md CmdVerdict)

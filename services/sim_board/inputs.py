@@ -48,6 +48,9 @@ class SimInputs:
                 if kind == "scene":
                     self.hand.place(msg.object, msg.distance_mm, msg.trial_seed, msg.scene_id)
                     log.info("scene %d: %s at %s mm", msg.scene_id, msg.object, msg.distance_mm or "default")
+                elif msg.action == "sensor-fault":
+                    self.hand.wiring.set(msg.finger, msg.sensor or "", msg.fault)
+                    log.warning("sensor-fault: finger %d %s %s", msg.finger, msg.sensor or "every sensor", msg.fault)
                 else:
                     self.hand.action(msg.action, msg.height_m, msg.shake_s, msg.seed)
                     log.info("action %s", msg.action)

@@ -204,8 +204,10 @@ class SimBoard:
     def _check_limits(self) -> None:
         """The firmware's 10 ms limit check (limits.py), on the board's own noise-free pressure reading."""
         self._next_limit_step += self._limit_every
+        w = self.hand.wiring  # a broken pressure sensor reads broken here too (sim/action sensor-fault)
         tripped = self.limiter.tick(
-            [sensors.pressure_kpa_to_adc(f.board_pressure_kpa(), f.press_c) for f in self.hand.fingers], self.applied)
+            [sensors.adc_from_ratio(w.ratio(i, "pressure", f.press_c.a_per_kpa * f.board_pressure_kpa() + f.press_c.b),
+                                    f.press_c.adc_max) for i, f in enumerate(self.hand.fingers, 1)], self.applied)
         if tripped:
             duty = list(self.applied)
             for i in tripped:

@@ -9,6 +9,7 @@ Public API (stable; the firmware-in-the-loop board and the sim-board use only th
     hand = Hand(scene, hand_cfg.fingers, seed=1, physics_hz=1000.0)   # dt = 1 / physics_hz
     hand.place(kind, distance_mm=None, trial_seed=None, scene_id=0)   # an object, or "none"
     hand.action("lift-shake" | "lower" | "release-object", height_m, shake_s, seed)
+    hand.wiring.set(finger, "fsr" | "flex" | "pressure", "open" | "short" | "stuck" | "clear")  # broken sensors
     hand.set_duty([d1, d2, d3])        # valve duty %, through the firmware's PWM (1/256 steps)
     hand.step()                        # one dt with the duties above ...
     hand.step(coil_on=(b1, b2, b3))    # ... or with the valve coils' pin states (bool, or the
@@ -38,6 +39,7 @@ from softhand import sensors
 from . import components as C
 from .fingers import Finger, RealFinger, contact_bend_deg, reach, reach_slope
 from .scene import ObjectModel, Scene
+from .wiring import SensorWiring
 
 __all__ = ["BALANCE_MAX_MM", "BALANCE_STIFFNESS_N_PER_MM", "REST_DEG", "SCALE_RESOLUTION_KG", "Finger", "Hand",
            "RealFinger", "contact_bend_deg", "reach", "reach_slope"]
@@ -83,6 +85,7 @@ class Hand:
             f.scatter = 1.0 + f.m.scatter_pct / 100.0 * self._rng_phys.gauss(0.0, 1.0)
             f.at_rest = True
         self.scene_id = 0
+        self.wiring = SensorWiring(len(self.fingers))  # sim/action sensor-fault: broken sensors (wiring.py)
         self._reset_object("none", None)
         self._arm_idle()
         if scene.sim.default_object != "none":
@@ -394,7 +397,7 @@ class Hand:
                 fsr.append(f.fsr_ratio(share, g(0.0, m.fsr_noise_counts) if m.fsr_noise_counts > 0.0 else 0.0))
                 # the board's pressure sensor sits on the valve manifold: it sees the line pressure
                 press.append(f.press_c.a_per_kpa * f.board_pressure_kpa() + f.press_c.b)
-            return tuple(flex), tuple(fsr), tuple(press)
+            return self.wiring.apply(tuple(flex), tuple(fsr), tuple(press))
         for f in self.fingers:
             m = f.m
             fc = f.flex_c
@@ -407,7 +410,7 @@ class Hand:
             rm = f.fsr_c.r_divider_ohm
             fsr.append(0.0 if rf == math.inf else rm / (rm + rf))
             press.append(f.press_c.a_per_kpa * f.board_pressure_kpa() + f.press_c.b)
-        return tuple(flex), tuple(fsr), tuple(press)
+        return self.wiring.apply(tuple(flex), tuple(fsr), tuple(press))
 
     def sensor_volts(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
         """`sensor_ratios` in volts (each circuit's v_cc; the pressure sensor at the FSR's supply)."""

@@ -12,8 +12,14 @@ From a FingerState alone (what the controller has):
 - FSR open: the FSR below its actuation force while the bend says the finger is
   loaded (bent this far, the internal force alone presses the strip);
 - out of range: bend outside what the finger can do (flex open or shorted);
-- frozen: bend and FSR reading exactly the same for `frozen_s` while the duty moved
-  (a stuck ADC or a wire off at a rail; live sensors always carry noise).
+- frozen: the bend, or the FSR (above its open-circuit reading), exactly the same for
+  `frozen_s` while the duty moved (a stuck ADC or amplifier; live sensors always carry noise).
+
+From a sensor frame (`PressureWatch`, board-io: the controllers never see the pressure):
+- pressure open: the pressure input at the ground rail (an MPX5100-like output never goes
+  below ~0.2 V, even at the part's offset tolerance);
+- pressure frozen: the same count for `frozen_s` while the applied duty moved.
+A shorted pressure sensor reads the top rail: the board's own over-pressure trip vents it.
 """
 
 from __future__ import annotations
@@ -30,6 +36,27 @@ BEND_MAX_DEG = 250.0
 FROZEN_DUTY_SPAN_PCT = 5.0  # the duty moved at least this much while the readings stood still
 
 
+PRESSURE_OPEN_FRAC = 0.005  # of the ADC range (5 of 1023 counts): 0 kPa reads ~4 % (the offset spec: 1.8-6.3 %)
+
+
+@dataclass
+class _Still:
+    """How long one reading has stood exactly still, and how far the duty moved meanwhile."""
+
+    value: float | None = None
+    since: float = 0.0
+    lo: float = math.inf
+    hi: float = -math.inf
+
+    def step(self, now: float, v: float, duty: float) -> float:
+        """Seconds `v` has not changed while the duty spanned >= FROZEN_DUTY_SPAN_PCT (else 0)."""
+        if v != self.value:
+            self.value, self.since, self.lo, self.hi = v, now, duty, duty
+            return 0.0
+        self.lo, self.hi = min(self.lo, duty), max(self.hi, duty)
+        return now - self.since if self.hi - self.lo >= FROZEN_DUTY_SPAN_PCT else 0.0
+
+
 @dataclass
 class Plausibility:
     """Per-finger watch; call `step` on every fresh state with the controller's mode and duty."""
@@ -40,15 +67,13 @@ class Plausibility:
     _sat_since: float | None = None
     _open_since: float | None = None
     _range_since: float | None = None
-    _frozen: tuple | None = None  # (bend, fsr) held since _frozen_since
-    _frozen_since: float = 0.0
-    _duty_lo: float = math.inf
-    _duty_hi: float = -math.inf
+    _bend_still: _Still = field(default_factory=_Still)
+    _fsr_still: _Still = field(default_factory=_Still)
     counters: dict = field(default_factory=lambda: {"saturated": 0, "fsr_open": 0, "range": 0, "frozen": 0})
 
     def reset(self) -> None:
-        self._sat_since = self._open_since = self._range_since = self._frozen = None
-        self._duty_lo, self._duty_hi = math.inf, -math.inf
+        self._sat_since = self._open_since = self._range_since = None
+        self._bend_still, self._fsr_still = _Still(), _Still()
 
     def step(self, now: float, st: FingerState, mode: str, saturated: bool, duty_pct: float) -> str:
         """'' while plausible, else the reason (counted once per fault)."""
@@ -87,16 +112,19 @@ class Plausibility:
     def _frozen_check(self, now: float, st: FingerState, duty: float) -> str:
         if self.frozen_s <= 0.0:
             return ""  # off
-        key = (st.bend_deg, st.force_measured_n)
-        if key != self._frozen:
-            self._frozen, self._frozen_since = key, now
-            self._duty_lo = self._duty_hi = duty
-            return ""
-        self._duty_lo, self._duty_hi = min(self._duty_lo, duty), max(self._duty_hi, duty)
-        if now - self._frozen_since >= self.frozen_s and self._duty_hi - self._duty_lo >= FROZEN_DUTY_SPAN_PCT:
-            self.counters["frozen"] += 1
-            return (f"sensor-frozen: bend {st.bend_deg:.2f} deg and FSR {st.force_measured_n:.3f} N unchanged for "
-                    f"{now - self._frozen_since:.1f} s while the duty moved {self._duty_lo:.0f}..{self._duty_hi:.0f} %")
+        # each reading on its own: a stuck flex beside a live FSR is as broken as both stuck. The FSR at its
+        # open-circuit reading is exempt (0 N stands still by nature off contact; fsr-open watches it)
+        fsr = st.force_measured_n if st.force_measured_n >= FSR_OPEN_N else None
+        for name, still, v in (("bend", self._bend_still, st.bend_deg), ("FSR", self._fsr_still, fsr)):
+            if v is None:
+                still.value = None
+                continue
+            held = still.step(now, v, duty)
+            if held >= self.frozen_s:
+                self.counters["frozen"] += 1
+                return (f"sensor-frozen: {name} reading {v:.3f} unchanged for {held:.1f} s while the duty moved "
+                        f"{still.lo:.0f}..{still.hi:.0f} % (bend {st.bend_deg:.2f} deg, FSR "
+                        f"{st.force_measured_n:.3f} N)")
         return ""
 
     def _saturation(self, now: float, st: FingerState, mode: str, saturated: bool) -> str:
@@ -106,4 +134,37 @@ class Plausibility:
             return (f"saturated: force mode at the duty cap for {held:.1f} s without reaching the target "
                     f"(contact {st.force_contact_n:.2f} N; limits.saturated_max_s={self.saturated_max_s:g}): "
                     "nothing to grasp, or the FSR reads too low")
+        return ""
+
+
+@dataclass
+class PressureWatch:
+    """One finger's pressure input, checked by board-io on every sensor frame (pure)."""
+
+    adc_max: int = 1023
+    open_s: float = 0.25
+    frozen_s: float = 0.0  # 0 = off (limits.frozen_s)
+    _open_since: float | None = None
+    _still: _Still = field(default_factory=_Still)
+    counters: dict = field(default_factory=lambda: {"pressure_open": 0, "pressure_frozen": 0})
+
+    def reset(self) -> None:
+        self._open_since = None
+        self._still = _Still()
+
+    def step(self, now: float, adc: int, duty_pct: float) -> str:
+        """'' while plausible, else the reason (once per fault: `reset` re-arms)."""
+        if adc <= PRESSURE_OPEN_FRAC * self.adc_max:
+            if self._open_since is None:
+                self._open_since = now
+            if now - self._open_since >= self.open_s:
+                self.counters["pressure_open"] += 1
+                return (f"pressure-open: pressure input at {adc} counts (the ground rail) for "
+                        f"{now - self._open_since:.2f} s: sensor disconnected?")
+        else:
+            self._open_since = None
+        if self.frozen_s > 0.0 and self._still.step(now, adc, duty_pct) >= self.frozen_s:
+            self.counters["pressure_frozen"] += 1
+            return (f"pressure-frozen: pressure input at {adc} counts unchanged for {now - self._still.since:.1f} s "
+                    f"while the duty moved {self._still.lo:.0f}..{self._still.hi:.0f} %")
         return ""

@@ -97,16 +97,32 @@ class TypedPublisher(Generic[M]):
         self._check_finger = topic.per_finger and self._cls is not None and "finger" in self._cls.SPEC
         self._pub = session.declare_publisher(self.key, encoding=zenoh.Encoding(topic.encoding),
                                               **zenoh_qos(topic.qos))
+        self._source_id = None  # set by stamp_source()
+        self._source_sn = 0
+
+    def stamp_source(self) -> TypedPublisher[M]:
+        """Attach this publisher's id (its session's zid) to every put as Zenoh source info, which
+        Zenoh does not do by itself: board-io accepts a finger's duty only from the session that
+        holds that finger's controller token (docs/decisions/0015). Returns self."""
+        self._source_id = self._pub.id
+        return self
 
     def put(self, msg: M | bytes) -> None:
         if isinstance(msg, (bytes, bytearray)):  # pre-encoded on a hot path (board-io's sensor frames)
-            self._pub.put(msg)
+            self._put(msg)
             return
         if type(msg) is not self._cls:
             raise TypeError(f"{self.key} carries {self.topic.encoding}, not {type(msg).__name__}")
         if self._check_finger and msg.finger != self.finger:  # type: ignore[attr-defined]
             raise ValueError(f"finger {msg.finger} message on finger {self.finger}'s key")  # type: ignore[attr-defined]
-        self._pub.put(msg.encode())
+        self._put(msg.encode())
+
+    def _put(self, data) -> None:
+        if self._source_id is None:
+            self._pub.put(data)
+            return
+        self._source_sn = (self._source_sn + 1) & 0xFFFFFFFF
+        self._pub.put(data, source_info=zenoh.SourceInfo(self._source_id, self._source_sn))
 
     def undeclare(self) -> None:
         self._pub.undeclare()

@@ -12,7 +12,7 @@ import pytest
 from softhand import protocol as p
 from softhand.config import sim_pty_link
 from softhand.contract import BoardStatus, FingerDuty, Keys, SensorFrame, ServiceStatus
-from softhand.testing import wait_until
+from softhand.testing import ControllerStandIn, wait_board_io_writer, wait_until
 from softhand.testing.fakeboard import FakeBoard
 
 pytestmark = pytest.mark.timeout(60)
@@ -33,7 +33,7 @@ class Bus:
             session.declare_subscriber(self.keys.board_status, self._on_status),
             session.declare_subscriber(self.keys.status("board-io"), self._on_svc),
         ]
-        self.pubs = {i: session.declare_publisher(self.keys.duty(i)) for i in (1, 2, 3)}
+        self.pubs = {i: ControllerStandIn(session, self.keys, i) for i in (1, 2, 3)}  # board-io's writers
 
     def _on_sensors(self, s):
         m = SensorFrame.decode(s.payload.to_bytes())
@@ -79,6 +79,7 @@ def rig(stack_factory, session, endpoint, hand_id, runtime_dir):
         bus = Bus(session(), hand_id)
         if wait_up:
             wait_until(lambda: bus.link() == "up", 10, what="board/status link up")
+            wait_board_io_writer(bus.s, bus.keys)
         return board, stack, bus
 
     yield make

@@ -14,7 +14,7 @@ import pytest
 
 from softhand.contract import FingerDuty, Keys, SensorFrame, SimTruth
 from softhand.launcher import module_available
-from softhand.testing import wait_until
+from softhand.testing import ControllerStandIn, wait_board_io_writer, wait_until
 
 pytestmark = [
     pytest.mark.timeout(60),
@@ -30,7 +30,7 @@ class Watch:
         self.truth: list[tuple[float, SimTruth]] = []
         self.subs = [session.declare_subscriber(self.k.sensors, self._on_s),
                      session.declare_subscriber(self.k.sim_truth, self._on_t)]
-        self.pub = session.declare_publisher(self.k.duty(1))
+        self.pub = ControllerStandIn(session, self.k, 1)  # board-io takes finger 1's duty only from its writer
 
     def _on_s(self, s):
         m = SensorFrame.decode(s.payload.to_bytes())
@@ -71,8 +71,10 @@ class Watch:
 @pytest.fixture
 def sim(stack_factory, session, hand_id):
     stack = stack_factory(services=["sim-board", "board-io"], restart=False)
-    w = Watch(session(), hand_id)
+    s = session()
+    w = Watch(s, hand_id)
     wait_until(lambda: len(w.sensors) > 10 and w.truth, 15, what="board/sensors and sim/truth flowing")
+    wait_board_io_writer(s, w.k, (1,))
     return stack, w
 
 

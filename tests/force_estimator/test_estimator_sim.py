@@ -21,7 +21,7 @@ import pytest
 
 from softhand.contract import FingerDuty, FingerState, Keys, SimScene, SimTruth
 from softhand.fitting import fit_internal_force, save_model
-from softhand.testing import wait_until
+from softhand.testing import ControllerStandIn, wait_board_io_writer, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 NEEDED = [REPO / "services" / "sim_board" / "main.py", REPO / "services" / "board_io" / "main.py"]
@@ -40,7 +40,7 @@ class Rig:
         self.truth: list[tuple[float, SimTruth]] = []
         self.duty = 0.0
         self._stop = threading.Event()
-        self.duty_pub = self.s.declare_publisher(self.keys.duty(1))
+        self.duty_pub = ControllerStandIn(self.s, self.keys, 1)  # board-io takes finger 1's duty only from its writer
         self.scene_pub = self.s.declare_publisher(self.keys.sim_scene)
         self.subs = [self.s.declare_subscriber(self.keys.state(1), self._on_state),
                      self.s.declare_subscriber(self.keys.sim_truth, self._on_truth)]
@@ -99,6 +99,7 @@ def test_free_space_then_object(stack_factory, session, hand_id, tmp_path, capsy
     rig = Rig(session(), hand_id)
     try:
         wait_until(lambda: len(rig.states) > 10 and len(rig.truth) > 3, 15.0, what="states and sim truth")
+        wait_board_io_writer(rig.s, rig.keys, (1,))
         rig.scene("none")
         time.sleep(0.3)
         t_up = time.monotonic() - t_start

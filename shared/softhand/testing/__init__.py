@@ -14,7 +14,7 @@ import time
 
 from softhand.bus import free_port
 
-__all__ = ["LogBuffer", "free_port", "wait_until"]
+__all__ = ["ControllerStandIn", "LogBuffer", "free_port", "wait_board_io_writer", "wait_until"]
 
 
 class LogBuffer(io.TextIOBase):
@@ -45,3 +45,53 @@ def wait_until(pred, timeout_s: float, interval_s: float = 0.02, what: str = "co
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
         time.sleep(interval_s)
+
+
+class ControllerStandIn:
+    """A test's stand-in for finger-controller-<i> on finger/<i>/duty.
+
+    board-io applies a finger's duty only from the session that holds its controller's liveliness
+    token, stamped with that session in the Zenoh source info (docs/decisions/0015): so this holds
+    the token and stamps every put, as the real controller does. One per finger and session;
+    `close()` (or a session close) gives the finger back.
+    """
+
+    def __init__(self, session, keys, finger: int):
+        import zenoh
+
+        self._zenoh = zenoh
+        self.token = session.liveliness().declare_token(keys.alive(f"finger-controller-{finger}"))
+        self.pub = session.declare_publisher(keys.duty(finger))
+        self._sn = 0
+
+    def put(self, payload: bytes) -> None:
+        self._sn += 1
+        self.pub.put(payload, source_info=self._zenoh.SourceInfo(self.pub.id, self._sn))
+
+    def close(self) -> None:
+        for x in (self.pub, self.token):
+            try:
+                x.undeclare()
+            except Exception:
+                pass
+
+
+def wait_board_io_writer(session, keys, fingers=(1, 2, 3), timeout_s: float = 10.0) -> None:
+    """Until board-io reports `session` as the writer of `fingers` (status/board-io, info `writer_<i>`;
+    sent at once when a writer changes, and at 1 Hz)."""
+    from softhand.contract import ServiceStatus
+
+    me = str(session.zid())
+    seen: dict = {}
+
+    def on(sample):
+        try:
+            seen["info"] = ServiceStatus.decode(sample.payload.to_bytes()).info
+        except Exception:
+            pass
+    sub = session.declare_subscriber(keys.status("board-io"), on)
+    try:
+        wait_until(lambda: all(seen.get("info", {}).get(f"writer_{i}") == me for i in fingers), timeout_s,
+                   what=f"board-io taking fingers {list(fingers)}' duties from this session")
+    finally:
+        sub.undeclare()

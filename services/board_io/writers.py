@@ -1,0 +1,110 @@
+"""Who may write a finger's duty: the session that holds `alive/finger-controller-<i>` (issue 15, item 4).
+
+Zenoh says which session declared a liveliness token only in its admin space: every node
+answers `@/<zid>/<peer|router|client>/token/<key>` with the zids it learnt the token from
+(`{"routers": [...], "peers": [...], "clients": [...]}`). In peer mode board-io's own node
+knows the declaring peer; in client mode the router does. The union of the peers and clients
+named by every reply is the holder; exactly one holder is the finger's owner, none or two
+(a duplicate in the moment before it exits) mean no owner: every duty is then refused and the
+finger vents (stale rule), never the wrong writer wins.
+
+A duty names its session in its Zenoh source info (`TypedPublisher.stamp_source`; Zenoh does
+not add it by itself). Source info is the sender's claim: this guards against the accidents
+(a second controller, a stray tool, a replayed recording, an old process) while the bus's
+mTLS access control (decision 0012) is what keeps a hostile client from writing at all.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+
+import zenoh
+
+from softhand.contract import FINGERS, Keys
+
+from .state import WriterGate
+
+log = logging.getLogger("board-io")
+
+REFRESH_S = 1.0  # owners are re-asked this often as well as on every token change
+QUERY_TIMEOUT_S = 0.5
+
+
+def source_zid(sample) -> str | None:
+    """The zid of the session that published `sample` (its source info), or None."""
+    si = sample.source_info
+    return None if si is None else str(si.source_id.zid)
+
+
+def holders(session: zenoh.Session, key: str, timeout_s: float = QUERY_TIMEOUT_S) -> set[str]:
+    """Zids of the sessions that declared liveliness token `key`, from every admin space that answers."""
+    out: set[str] = set()
+    me = str(session.zid())
+    for reply in session.get(f"@/*/*/token/{key}", timeout=timeout_s):
+        ok = reply.ok
+        if ok is None:
+            continue
+        try:
+            d = json.loads(ok.payload.to_bytes())
+            out.update(str(z) for z in (*d.get("peers", ()), *d.get("clients", ())))
+        except (ValueError, TypeError, AttributeError):
+            continue
+    out.discard(me)
+    return out
+
+
+class WriterWatch:
+    """Keeps a WriterGate's owners up to date from liveliness events and the admin space."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, gate: WriterGate, stop: threading.Event, count=None,
+                 on_change=None):
+        self.session, self.keys, self.gate, self.stop = session, keys, gate, stop
+        self.count = count or (lambda name: None)
+        self.on_change = on_change or (lambda: None)
+        self._kick = threading.Event()
+        self._kick.set()  # ask at once
+        self.names = {i: f"finger-controller-{i}" for i in FINGERS[:gate.n]}
+        self.sub = session.liveliness().declare_subscriber(keys.alive_all, self._on_token, history=True)
+        self.thread = threading.Thread(target=self._run, name="board-io-writers", daemon=True)
+        self.thread.start()
+
+    def _on_token(self, sample) -> None:
+        if str(sample.key_expr).rsplit("/", 1)[-1].startswith("finger-controller-"):
+            self._kick.set()  # the owner is asked off Zenoh's thread (a query from a callback can stall it)
+
+    def _run(self) -> None:
+        while not self.stop.is_set():
+            self._kick.wait(REFRESH_S)
+            self._kick.clear()
+            if self.stop.is_set():
+                break
+            try:
+                self.refresh()
+            except Exception as e:  # a closed session at shutdown, a bus hiccup: keep the last owners
+                if not self.stop.is_set():
+                    log.warning("writer owners: %s", e)
+
+    def refresh(self) -> None:
+        changed = False
+        for i, name in self.names.items():
+            zids = holders(self.session, self.keys.alive(name))
+            own = next(iter(zids)) if len(zids) == 1 else None
+            if own != self.gate.owners[i - 1]:
+                if len(zids) > 1:
+                    log.warning("finger %d: %d sessions hold alive/%s: no writer accepted", i, len(zids), name)
+                else:
+                    log.info("finger %d: writer %s", i, own or "none")
+                self.count("writer_changes")
+                changed = True
+            self.gate.owner(i, own)
+        if changed:
+            self.on_change()
+
+    def close(self) -> None:
+        self._kick.set()
+        try:
+            self.sub.undeclare()
+        except Exception:
+            pass
