@@ -8,7 +8,7 @@ from softhand import protocol as p
 from softhand.contract import SensorFrame
 from softhand_services.board_io.hardware import BoardHardware, LinkError, SeqUnwrapper
 from softhand_services.board_io.main import encode_sensor_frame
-from softhand_services.board_io.state import DutyTable, LatencyStats
+from softhand_services.board_io.state import DutyTable, LatencyStats, WriterGate
 
 MS = 1_000_000
 
@@ -63,6 +63,45 @@ def test_duty_table_holds_a_vented_finger_until_its_controller_sends_zero():
     t.vent_all("reconnect")
     t.set(2, 40.0, 724 * MS)
     assert t.wire(725 * MS)[1] == (0, 0, 0)
+
+
+def test_duty_table_sensor_fault_latches_until_reset_not_until_zero():
+    t = DutyTable(3, 85.0, 200.0)
+    t.set(2, 0.0, 0)
+    t.set(2, 40.0, 1)
+    assert t.applied(2)[1] == 40.0
+    assert t.fault(2, "pressure-open") and not t.fault(2, "pressure-open")  # newly, then already
+    assert t.applied(3)[1] == 0.0 and t.held[1]
+    t.set(2, 0.0, 4)  # the controller's 0 does not release a sensor fault ...
+    t.set(2, 40.0, 5)
+    assert t.applied(6)[1] == 0.0 and t.held_reason[1] == "pressure-open"
+    t.vent_all()  # ... nor a reconnect
+    assert t.held_reason[1] == "pressure-open"
+    assert t.clear_fault(2) and not t.clear_fault(2)  # reset: then a 0 re-arms as usual
+    t.set(2, 40.0, 7)
+    assert t.applied(8)[1] == 0.0
+    t.set(2, 0.0, 9)
+    t.set(2, 40.0, 10)
+    assert t.applied(11)[1] == 40.0
+
+
+def test_writer_gate_one_session_per_finger_and_newer_each_time():
+    g = WriterGate(3)
+    assert g.check(1, "aa", 5, 100) == "no_owner"  # no controller token known: nobody writes
+    g.owner(1, "aa")
+    assert g.check(1, None, 5, 100) == "no_source"  # an unstamped put (a tool, a replayed recording)
+    assert g.check(1, "bb", 5, 100) == "not_owner"  # a second publisher
+    assert g.check(1, "aa", 5, 100) == ""
+    assert g.check(1, "aa", 5, 101) == ""  # a keep-alive: same state, later publish
+    assert g.check(1, "aa", 5, 101) == "replay"  # the same duty again
+    assert g.check(1, "aa", 4, 999) == "replay"  # an older state's duty
+    assert g.check(1, "aa", 6, 50) == ""  # a newer state (the wall clock may step back)
+    assert g.check(2, "aa", 7, 1) == "no_owner"  # ownership is per finger
+    g.owner(1, "cc")  # a restarted controller: a new session, counted afresh
+    assert g.check(1, "aa", 9, 999) == "not_owner" and g.check(1, "cc", 0, 1) == ""
+    g.owner(1, None)
+    assert g.check(1, "cc", 1, 2) == "no_owner"
+    assert g.rejected == {"no_owner": 2, "no_source": 1, "not_owner": 2, "replay": 2} and g.total_rejected == 7
 
 
 def test_seq_unwrapper():

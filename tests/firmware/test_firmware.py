@@ -258,7 +258,15 @@ def test_garbage_does_not_wedge(harness):
     hello = harness.wait_frame(lambda m: isinstance(m, p.Hello), timeout=3, start=start)
     assert hello is not None, "no HELLO after the garbage"
     assert hello.sensor_rate_hz == 60  # the bad CONFIGs changed nothing
-    with harness.keepalive((3000, 0, 0)):
+    # the re-arm-on-0 rule: nothing in the garbage (an out-of-range DUTY of (10001, 0, 0), a bad-CRC one) armed
+    # a finger, so a non-zero DUTY before any valid 0 is still answered with 0
+    harness.send(p.Duty((3000, 0, 0)))
+    start = len(harness.frames)
+    harness.send(p.HelloReq())  # answered in order: once HELLO is back, the DUTY was handled
+    assert harness.wait_frame(lambda m: isinstance(m, p.Hello), timeout=3, start=start) is not None
+    st = harness.status(timeout=2.5)
+    assert st is not None and st.duty[0] == 0, f"a DUTY before any valid 0 was applied after the garbage: {st}"
+    with harness.keepalive((3000, 0, 0)):  # DUTY 0 first (arms), then 30 %
         st = harness.status(
             timeout=2.5, pred=lambda s: s.duty[0] == 3000 or s.rx_bad != before.rx_bad
         )

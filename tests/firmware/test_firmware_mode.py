@@ -21,6 +21,7 @@ from fcb_sim import missing_tools
 
 from softhand import contract as C
 from softhand.config import DEPLOY_DIR, load_hand
+from softhand.testing import wait_until
 
 FCB = DEPLOY_DIR / "hands" / "fcb.toml"
 FCB_SIM = DEPLOY_DIR / "hands" / "fcb-sim.toml"
@@ -238,3 +239,54 @@ def test_board_option_reaches_sim_board(monkeypatch):
     sb = argv["sim-board"]
     assert sb[sb.index("--board") + 1] == "firmware"
     assert all("--board" not in v for k, v in argv.items() if k != "sim-board")
+
+
+@pytest.mark.firmware
+@pytest.mark.extended
+@pytest.mark.skipif(_missing is not None, reason=_missing or "")
+@pytest.mark.timeout(180)
+def test_the_firmware_trips_on_a_shorted_pressure_sensor(fw_build, stack_factory, hand_id, session, tmp_path):
+    """sim/action sensor-fault through the firmware board: the shorted sensor reads the rail on the MCU's ADC,
+    the firmware's own over-pressure trip vents the finger and latches it until reset (CLEAR), also after
+    the sensor is mended (issue 15)."""
+    stack_factory(hand_file=str(FCB_SIM), board="firmware", restart=False, calibration_dir=tmp_path / "cal",
+                  timeout_s=40.0, services=["sim-board", "board-io", "force-estimator", "finger-controller"])
+    keys = C.Keys(hand_id)
+    s = session()
+    truth = Truth(s, keys)
+    boards: list[C.BoardStatus] = []
+    s.declare_subscriber(keys.board_status, lambda m: boards.append(C.BoardStatus.decode(m.payload.to_bytes())))
+    cmd = s.declare_publisher(keys.cmd(2))
+    act = s.declare_publisher(keys.sim_action)
+
+    def open_finger(timeout_s=20.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:  # re-sent: a controller rejects it until its state is fresh
+            n0 = len(truth.items)
+            cmd.put(C.FingerCmd("duty", duty_pct=30.0, source="test").encode())
+            if truth.wait(lambda t: t.duty_pct[1] > 25.0, 1.0, n0) is not None:
+                return
+        raise AssertionError("finger 2 never opened")
+
+    open_finger()
+    n0 = len(truth.items)
+    t0 = time.time_ns()
+    act.put(C.SimAction("sensor-fault", finger=2, sensor="pressure", fault="short").encode())
+    hit = truth.wait(lambda t: t.duty_pct[1] == 0.0, 3.0, n0)
+    assert hit is not None, "finger 2 never vented"
+    vent_ms = (hit[1].t_ns - t0) / 1e6
+    wait_until(lambda: boards and boards[-1].board_trip[1] & 1, 3, what="the board's over-pressure trip on finger 2")
+    print(f"firmware: pressure sensor shorted -> finger 2 vented after {vent_ms:.0f} ms (10 x 10 ms checks), "
+          f"board_trip {boards[-1].board_trip}")
+    assert vent_ms <= 100 + 250  # the trip's own 100 ms, then the vent
+    time.sleep(0.5)
+    act.put(C.SimAction("sensor-fault", finger=2, fault="clear").encode())
+    time.sleep(0.7)
+    with truth.lock:
+        after = [t for _, t in truth.items[hit[0]:]]
+    assert all(t.duty_pct[1] == 0.0 for t in after), "the valve re-opened before reset (the trip did not latch)"
+    assert boards[-1].board_trip[1] & 1
+    cmd.put(C.FingerCmd("reset", source="test").encode())
+    wait_until(lambda: boards[-1].board_trip[1] == 0, 5, what="CLEAR on reset")
+    open_finger()
+    cmd.put(C.FingerCmd("idle", source="test").encode())

@@ -9,12 +9,13 @@ verify`). CI-sized: `-m soak`. The hour-long run: `tools/reliability.py soak --m
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 
 from softhand.testing import soak as R
 
-MINUTES = 10.0
+MINUTES = float(os.environ.get("SOFTHAND_SOAK_MINUTES", "10"))  # a shorter run to try the checks: 0.5
 RSS_SLOPE_MAX_KB_PER_MIN = 200.0  # 12 MB/h: far above allocator noise, far below a leak per frame
 
 
@@ -43,3 +44,19 @@ def test_soak_10_minutes(rig_factory, tmp_path):
     rec = res["recorder"] or {}
     assert rec.get("dropped", 0) == 0 and rec.get("sensor_seq_gaps", 0) == 0, rec
     assert ok, f"rerun rrd verify failed: {text}"
+    # the recording itself, read back: every sensor frame of the run, in order, none lost or repeated
+    from softhand_services.recorder.reader import read_recording
+
+    rec_frames = read_recording(rrd, entities={"board/sensors"}, text=False).get("board/sensors", {})
+    seqs = rec_frames.get("SensorFrame:seq", [])
+    cont = R.seq_continuity(seqs)
+    print("recording:", cont)
+    assert cont["frames"] >= 0.99 * 60 * res["seconds"], f"{cont['frames']} sensor frames recorded"
+    assert cont["lost"] == 0 and cont["backwards"] == 0, cont
+
+
+def test_seq_continuity_counts_lost_and_repeated_frames():
+    assert R.seq_continuity([5, 6, 7, 8]) == {"frames": 4, "lost": 0, "backwards": 0}
+    assert R.seq_continuity([5, 6, 9, 10]) == {"frames": 4, "lost": 2, "backwards": 0}
+    assert R.seq_continuity([5, 6, 6, 4, 5]) == {"frames": 5, "lost": 0, "backwards": 2}
+    assert R.seq_continuity([]) == {"frames": 0, "lost": 0, "backwards": 0}

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from softhand.contract import BoardStatus, FingerCmd, FingerDuty, Keys, SimTruth
 from softhand.testing import wait_until
 
 pytestmark = pytest.mark.timeout(90)
@@ -67,3 +68,78 @@ def test_services_die_with_a_sigkilled_launcher(endpoint, hand_id, runtime_dir, 
                 os.kill(p, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+
+
+class _Watch:
+    """sim/truth, board/status and finger 1's duty samples (with their source info), as they arrive."""
+
+    def __init__(self, s, keys: Keys):
+        import threading
+
+        self.lock = threading.Lock()
+        self.truth: list[SimTruth] = []
+        self.board: list[BoardStatus] = []
+        self.duties: list[tuple[bytes, object, FingerDuty]] = []
+        self.subs = [s.declare_subscriber(keys.sim_truth, lambda m: self._add(self.truth, SimTruth, m)),
+                     s.declare_subscriber(keys.board_status, lambda m: self._add(self.board, BoardStatus, m)),
+                     s.declare_subscriber(keys.duty(1), self._on_duty)]
+
+    def _add(self, lst, cls, sample):
+        m = cls.decode(sample.payload.to_bytes())
+        with self.lock:
+            lst.append(m)
+
+    def _on_duty(self, sample):
+        raw = sample.payload.to_bytes()
+        with self.lock:
+            self.duties.append((raw, sample.source_info, FingerDuty.decode(raw)))
+
+    def truth_after(self, t_ns: int) -> list[SimTruth]:
+        with self.lock:
+            return [m for m in self.truth if m.t_ns > t_ns]
+
+
+@pytest.mark.extended
+def test_a_duty_from_a_second_publisher_or_replayed_is_never_applied(stack_factory, session, hand_id):
+    """Only the session holding alive/finger-controller-1 writes finger 1, each duty newer than the last:
+    a stray publisher (unstamped), a second "controller" (stamped with its own session) and a replay of
+    the controller's own open duty (its bytes and source info) are refused, counted, and move nothing."""
+    import zenoh
+
+    stack_factory(services=["sim-board", "board-io", "force-estimator", "finger-controller"])
+    keys = Keys(hand_id)
+    s = session()
+    w = _Watch(s, keys)
+    cmd = s.declare_publisher(keys.cmd(1))
+    wait_until(lambda: w.truth and w.board and w.duties, 20, what="truth, board status, finger 1's duties")
+    # record one of the controller's own duties while it drives the valve at 30 %
+    wait_until(lambda: (cmd.put(FingerCmd("duty", duty_pct=30.0, source="t").encode()) or True) and
+               [d for d in w.truth_after(0) if d.duty_pct[0] > 25.0], 20, interval_s=0.3, what="finger 1 at 30 %")
+    with w.lock:
+        rec_raw, rec_si, rec = next((r, si, d) for r, si, d in reversed(w.duties) if d.duty_pct == 30.0)
+    assert rec_si is not None, "the controller's duties carry no source info"
+    cmd.put(FingerCmd("idle", source="t").encode())
+    t_idle = time.time_ns()
+    wait_until(lambda: [d for d in w.truth_after(t_idle) if d.duty_pct[0] == 0.0], 10, what="finger 1 vented")
+    time.sleep(0.2)  # the idle controller's 0 duties re-arm finger 1 at board-io and at the board
+    n0 = w.board[-1].writer_rejected
+    stray = s.declare_publisher(keys.duty(1))
+    t0 = time.time_ns()
+    sent = 0
+    for k in range(100):  # 1 s at 100 Hz, between the controller's 50 ms keep-alives
+        now = time.time_ns()
+        d = FingerDuty(1, rec.seq + 10_000 + k, now, 60.0, "duty", now).encode()
+        if k % 3 == 0:
+            stray.put(d)  # a stray tool
+        elif k % 3 == 1:
+            stray.put(d, source_info=zenoh.SourceInfo(stray.id, k))  # a second controller, its own session
+        else:
+            stray.put(rec_raw, source_info=rec_si)  # the controller's own duty replayed, source forged
+        sent += 1
+        time.sleep(0.01)
+    time.sleep(0.3)
+    opened = [m.duty_pct[0] for m in w.truth_after(t0) if m.duty_pct[0] > 0.0]
+    wait_until(lambda: w.board[-1].writer_rejected >= n0 + sent, 5, what=f"{sent} foreign duties counted")
+    print(f"{sent} foreign duties on finger 1: {w.board[-1].writer_rejected - n0} refused, valve open in "
+          f"{len(opened)} truth samples")
+    assert not opened, f"finger 1 opened to {max(opened)} % by a duty not from its controller"

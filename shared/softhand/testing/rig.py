@@ -43,7 +43,8 @@ GRASP_DISTANCE_MM = [6.0, 6.0, 6.0]
 
 
 def hand_file(dst_dir: Path, truth_hz: float = 500.0, sensor_hz: int | None = None, port: str | None = None,
-              board_watchdog_ms: float | None = None, max_on_s: float | None = None) -> Path:
+              board_watchdog_ms: float | None = None, max_on_s: float | None = None,
+              limits: dict | None = None) -> Path:
     """deploy/hands/sim.toml with absolute paths, a faster sim/truth (finer vent timing) and
     optionally board-io's serial port (the pty proxy) and the board watchdog changed."""
     text = SIM_HAND.read_text()
@@ -63,6 +64,8 @@ def hand_file(dst_dir: Path, truth_hz: float = 500.0, sensor_hz: int | None = No
         text = text.replace("max_on_s = 600.0 ", f"max_on_s = {float(max_on_s)} ")
         assert f"max_on_s = {float(max_on_s)} " in text
     assert f"truth_hz = {float(truth_hz)}" in text
+    for k, v in (limits or {}).items():  # further [limits] keys (e.g. frozen_s for the sensor-fault tests)
+        text = text.replace("[limits]\n", f"[limits]\n{k} = {v!r}\n", 1)
     p = Path(dst_dir) / "reliability-hand.toml"
     p.write_text(text)
     return p
@@ -74,7 +77,7 @@ class Rig:
     def __init__(self, endpoint: str, hand_id: str, workdir: Path, out=None, record: str | None = None,
                  proxy: bool = True, truth_hz: float = 500.0, sensor_hz: int | None = None,
                  board_watchdog_ms: float | None = None, max_restarts: int = 50, stack_factory=None,
-                 max_on_s: float | None = None):
+                 max_on_s: float | None = None, limits: dict | None = None):
         from softhand.config import sim_pty_link
 
         self.endpoint, self.hand_id, self.workdir = endpoint, hand_id, Path(workdir)
@@ -86,7 +89,7 @@ class Rig:
             down = self.workdir / "board-io.pty"
             self.proxy = PtyProxy(sim_pty_link(hand_id, endpoint), down)
             port = str(down)
-        self.hand = hand_file(self.workdir, truth_hz, sensor_hz, port, board_watchdog_ms, max_on_s)
+        self.hand = hand_file(self.workdir, truth_hz, sensor_hz, port, board_watchdog_ms, max_on_s, limits)
         kw = dict(hand_file=str(self.hand), record=record, max_restarts=max_restarts)
         if stack_factory is not None:
             self.stack = stack_factory(**kw)

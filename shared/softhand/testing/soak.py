@@ -79,6 +79,26 @@ def run_soak(rig: H.Rig, seconds: float, period_s: float = 3.0, rss_every_s: flo
     return out
 
 
+def seq_continuity(seqs) -> dict:
+    """Sequence numbers in recorded order -> frames, lost (sum of forward jumps - 1), repeats/backwards steps.
+
+    A recording read back (services/recorder/reader.py) must show every sensor frame board-io
+    published, each +1 on the one before: a soak whose recording misses frames, holds a frame
+    twice or goes back has lost or corrupted data, whatever the live counters said."""
+    n = lost = back = 0
+    last = None
+    for q in seqs:
+        q = int(q)
+        n += 1
+        if last is not None:
+            if q > last + 1:
+                lost += q - last - 1
+            elif q <= last:
+                back += 1
+        last = q
+    return {"frames": n, "lost": lost, "backwards": back}
+
+
 def verify_rrd(path: Path) -> tuple[bool, str]:
     """`rerun rrd verify` of a recording (ok, its output)."""
     exe = Path(sys.executable).parent / "rerun"
