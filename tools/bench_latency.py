@@ -84,6 +84,7 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
             time.sleep(min(5.0, max(0.0, end - time.monotonic())))
             load.append(bc.loadavg()[0])
         c1 = bc.cpu_snapshot(pids)
+        t_end_ns = time.time_ns()  # frames after this meet the shutdown (controllers stop first): not counted
         wall = time.monotonic() - t0
         rss = {n: round(bc.proc_rss_mb(p), 1) for n, p in pids.items() if _alive(p)}
         s.close()
@@ -91,7 +92,7 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
         st.stop()
         out.close()
     cpu = {n: round(100 * (c1[n] - c0[n]) / wall, 2) for n in c1 if n in c0}
-    res = analyse(log_base, t_begin_ns + int(warmup_s * 1e9), frames, rate)
+    res = analyse(log_base, t_begin_ns + int(warmup_s * 1e9), frames, rate, t_end_ns)
     res.update(rate_hz=rate, cpu_pct=cpu, rss_mb=rss, loadavg_during=load, zenoh_config=zenoh_config or "default",
                wall_s=round(wall, 1))
     return res
@@ -105,7 +106,10 @@ def _alive(pid):
         return False
 
 
-def analyse(log_base: str, t_from_ns: int, frames: int, rate: int) -> dict:
+def analyse(log_base: str, t_from_ns: int, frames: int, rate: int, t_until_ns: int | None = None) -> dict:
+    """Join the logs. Frames board-io had from t_from_ns to t_until_ns, at most `frames` of them: a frame
+    after the end of the measurement meets the stack's shutdown (the controllers stop first, so board-io's
+    last frames get no duty) and would count as unanswered when a slow sim left fewer than `frames`."""
     _, duty_rows = read_latency_log(log_base)
     _, sens_rows = read_latency_log(log_base + ".sensors")
     _, est_rows = read_latency_log(log_base + ".estimator")
@@ -118,7 +122,8 @@ def analyse(log_base: str, t_from_ns: int, frames: int, rate: int) -> dict:
         k = (r[0], r[3])
         if k not in first:
             first[k] = r
-    frames_seen = sorted(s for s, r in sens.items() if r[1] >= t_from_ns)[:frames]
+    until = t_until_ns if t_until_ns is not None else 2**63
+    frames_seen = sorted(s for s, r in sens.items() if t_from_ns <= r[1] < until)[:frames]
     e2e, per_finger = [], {i: [] for i in FINGERS}
     stages = {k: [] for k, _ in STAGES}
     answered = 0
