@@ -4,9 +4,8 @@ Zenoh says which session declared a liveliness token only in its admin space: ev
 answers `@/<zid>/<peer|router|client>/token/<key>` with the zids it learnt the token from
 (`{"routers": [...], "peers": [...], "clients": [...]}`). In peer mode board-io's own node
 knows the declaring peer; in client mode the router does. The union of the peers and clients
-named by every reply is the holder; exactly one holder is the finger's owner, none or two
-(a duplicate in the moment before it exits) mean no owner: every duty is then refused and the
-finger vents (stale rule), never the wrong writer wins.
+named by every reply is the holder; a single holder becomes the finger's owner (until another
+single holder replaces it: a restarted controller); before the first, every duty is refused.
 
 A duty names its session in its Zenoh source info (`TypedPublisher.stamp_source`; Zenoh does
 not add it by itself). Source info is the sender's claim: this guards against the accidents
@@ -87,18 +86,25 @@ class WriterWatch:
                     log.warning("writer owners: %s", e)
 
     def refresh(self) -> None:
+        """Exactly one holder that is not the owner: it becomes the owner. No holder or two keep the owner
+        as it is: a dead owner's session writes nothing, a restarted controller is a new single holder, a
+        twin (which exits 3 before publishing, or raced it) never takes over, and a view that lost the token
+        for a moment (the router restarting) does not vent a finger whose controller is alive and linked."""
         changed = False
         for i, name in self.names.items():
             zids = holders(self.session, self.keys.alive(name))
-            own = next(iter(zids)) if len(zids) == 1 else None
+            if len(zids) > 1:
+                self.count("writer_ambiguous")
+                log.warning("finger %d: %d sessions hold alive/%s: the writer stays %s", i, len(zids), name,
+                            self.gate.owners[i - 1] or "none")
+            if len(zids) != 1:
+                continue
+            own = next(iter(zids))
             if own != self.gate.owners[i - 1]:
-                if len(zids) > 1:
-                    log.warning("finger %d: %d sessions hold alive/%s: no writer accepted", i, len(zids), name)
-                else:
-                    log.info("finger %d: writer %s", i, own or "none")
+                log.info("finger %d: writer %s", i, own)
                 self.count("writer_changes")
+                self.gate.owner(i, own)
                 changed = True
-            self.gate.owner(i, own)
         if changed:
             self.on_change()
 

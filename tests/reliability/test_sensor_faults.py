@@ -20,6 +20,7 @@ import time
 import pytest
 
 from softhand.contract import SimAction
+from softhand.control import FAULT_STALE
 from softhand.testing import harness as H
 
 pytestmark = [pytest.mark.extended, pytest.mark.timeout(240)]
@@ -43,18 +44,20 @@ FAULTS = {
 }
 
 
-def _reported(obs: H.Observer, who: str, since_mono: float) -> int | None:
-    """Wall time (ns) the detecting layer first reported the fault after since_mono, else None."""
+def _reported(obs: H.Observer, who: str, since_mono: float) -> tuple[int, str] | None:
+    """(wall time ns, reason) of the detecting layer's first report after since_mono, else None."""
     if who == "controller":
         for c in obs.controls_since(FINGER, since_mono):
-            if c.fault:
-                return c.t_ns
+            if c.fault and not c.fault.startswith(FAULT_STALE):  # a stall of this machine is not the fault
+                return c.t_ns, c.fault
         return None
     with obs.lock:
         hist = [(t, m) for t, m in obs.board_status_hist if t >= since_mono]
     for _, m in hist:
-        if (who == "board-io" and m.sensor_fault[FINGER - 1]) or (who == "board" and m.board_trip[FINGER - 1]):
-            return m.t_ns
+        if who == "board-io" and m.sensor_fault[FINGER - 1]:
+            return m.t_ns, m.sensor_fault_reason
+        if who == "board" and m.board_trip[FINGER - 1]:
+            return m.t_ns, f"board trip {m.board_trip[FINGER - 1]}"
     return None
 
 
@@ -78,11 +81,13 @@ def test_each_sensor_fault_vents_its_finger_and_stays_vented(rig_factory):
         _inject(rig, pub, sensor, fault)
         if fault == "stuck":  # the duty must move for a frozen reading to stand out
             H.command_grasp(obs, {FINGER: H.GRASP[FINGER] + 1.0})
-        rep_ns = H.poll(lambda: _reported(obs, who, t_mono), bound_s + 1.0)
+        rep = H.poll(lambda: _reported(obs, who, t_mono), bound_s + 1.0)
+        rep_ns = rep[0] if rep else None
         vent = H.poll(lambda: next((m for m in obs.truth_since(t_inj) if m.duty_pct[FINGER - 1] == 0.0), None),
                       bound_s + 1.0)
         row = {"fault": name, "by": who, "reported_ms": None if rep_ns is None else round((rep_ns - t_inj) / 1e6),
-               "vented_ms": None if vent is None else round((vent.t_ns - t_inj) / 1e6)}
+               "vented_ms": None if vent is None else round((vent.t_ns - t_inj) / 1e6),
+               "reason": rep[1][:60] if rep else None}
         if rep_ns is None or vent is None:
             errors.append(f"{name}: reported {rep_ns is not None}, vented {vent is not None} within {bound_s + 1} s")
         else:
