@@ -37,20 +37,22 @@ def source_zid(sample) -> str | None:
     return None if si is None else str(si.source_id.zid)
 
 
-def holders(session: zenoh.Session, key: str, timeout_s: float = QUERY_TIMEOUT_S) -> set[str]:
-    """Zids of the sessions that declared liveliness token `key`, from every admin space that answers."""
-    out: set[str] = set()
+def token_holders(session: zenoh.Session, keys: Keys, timeout_s: float = QUERY_TIMEOUT_S) -> dict[str, set[str]]:
+    """Service name -> zids of the sessions that declared its `alive/<name>` token, from every admin space
+    that answers (one query for all the hand's tokens)."""
+    out: dict[str, set[str]] = {}
     me = str(session.zid())
-    for reply in session.get(f"@/*/*/token/{key}", timeout=timeout_s):
+    for reply in session.get(f"@/*/*/token/{keys.alive_all}", timeout=timeout_s):
         ok = reply.ok
         if ok is None:
             continue
         try:
+            name = str(ok.key_expr).rsplit("/", 1)[1]
             d = json.loads(ok.payload.to_bytes())
-            out.update(str(z) for z in (*d.get("peers", ()), *d.get("clients", ())))
-        except (ValueError, TypeError, AttributeError):
+            zids = {str(z) for z in (*d.get("peers", ()), *d.get("clients", ()))}
+        except (ValueError, TypeError, AttributeError, IndexError):
             continue
-    out.discard(me)
+        out.setdefault(name, set()).update(zids - {me})
     return out
 
 
@@ -91,8 +93,9 @@ class WriterWatch:
         twin (which exits 3 before publishing, or raced it) never takes over, and a view that lost the token
         for a moment (the router restarting) does not vent a finger whose controller is alive and linked."""
         changed = False
+        held = token_holders(self.session, self.keys)
         for i, name in self.names.items():
-            zids = holders(self.session, self.keys.alive(name))
+            zids = held.get(name, set())
             if len(zids) > 1:
                 self.count("writer_ambiguous")
                 log.warning("finger %d: %d sessions hold alive/%s: the writer stays %s", i, len(zids), name,

@@ -64,7 +64,7 @@ class Bus:
             self.duty(f, 0.0, mode="idle")
 
     def duty(self, finger: int, pct: float, seq: int = 0, t_ns: int | None = None, mode: str = "duty"):
-        now = time.time_ns()
+        now = self._t_pub = max(time.time_ns(), getattr(self, "_t_pub", 0) + 1)  # board-io wants each one newer
         self.pubs[finger].put(FingerDuty(finger, seq, t_ns or now, pct, mode, now).encode())
 
 

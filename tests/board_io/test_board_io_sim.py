@@ -43,7 +43,7 @@ class Watch:
             self.truth.append((time.monotonic(), m))
 
     def duty(self, pct: float):
-        now = time.time_ns()
+        now = self._t_pub = max(time.time_ns(), getattr(self, "_t_pub", 0) + 1)  # board-io wants each one newer
         with self.lock:
             last = self.sensors[-1][1] if self.sensors else None
         self.pub.put(FingerDuty(1, last.seq if last else 0, last.t_ns if last else now, pct, "duty", now).encode())
