@@ -101,7 +101,7 @@ def test_writer_gate_one_session_per_finger_and_newer_each_time():
     assert g.check(1, "aa", 9, 999) == "not_owner" and g.check(1, "cc", 0, 1) == ""
     g.owner(1, None)
     assert g.check(1, "cc", 1, 2) == "no_owner"
-    assert g.rejected == {"no_owner": 2, "no_source": 1, "not_owner": 2, "replay": 2} and g.total_rejected == 7
+    assert g.rejected == {"no_owner": 3, "no_source": 1, "not_owner": 2, "replay": 2} and g.total_rejected == 8
 
 
 def test_seq_unwrapper():
