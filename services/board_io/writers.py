@@ -4,7 +4,8 @@ Zenoh says which session declared a liveliness token only in its admin space: ev
 answers `@/<zid>/<peer|router|client>/token/<key>` with the zids it learnt the token from
 (`{"routers": [...], "peers": [...], "clients": [...]}`). In peer mode board-io's own node
 knows the declaring peer; in client mode the router does. The union of the peers and clients
-named by every reply is the holder; a single holder becomes the finger's owner (until another
+named by every reply, less the routers (a peer's view names the router that relayed a client's
+token), is the holder; a single holder becomes the finger's owner (until another
 single holder replaces it: a restarted controller); before the first, every duty is refused.
 
 A duty names its session in its Zenoh source info (`TypedPublisher.stamp_source`; Zenoh does
@@ -41,19 +42,23 @@ def token_holders(session: zenoh.Session, keys: Keys, timeout_s: float = QUERY_T
     """Service name -> zids of the sessions that declared its `alive/<name>` token, from every admin space
     that answers (one query for all the hand's tokens)."""
     out: dict[str, set[str]] = {}
-    me = str(session.zid())
+    routers = {str(session.zid())}  # never a holder: this node, and every router (they relay tokens)
     for reply in session.get(f"@/*/*/token/{keys.alive_all}", timeout=timeout_s):
         ok = reply.ok
         if ok is None:
             continue
         try:
-            name = str(ok.key_expr).rsplit("/", 1)[1]
+            key = str(ok.key_expr)
+            parts = key.split("/")  # @ / <zid> / <peer|router|client> / token / <token key>
+            if parts[2] == "router":
+                routers.add(parts[1])
             d = json.loads(ok.payload.to_bytes())
+            routers.update(str(z) for z in d.get("routers", ()))
             zids = {str(z) for z in (*d.get("peers", ()), *d.get("clients", ()))}
+            out.setdefault(key.rsplit("/", 1)[1], set()).update(zids)
         except (ValueError, TypeError, AttributeError, IndexError):
             continue
-        out.setdefault(name, set()).update(zids - {me})
-    return out
+    return {name: zids - routers for name, zids in out.items()}
 
 
 class WriterWatch:

@@ -91,7 +91,12 @@ def wait_board_io_writer(session, keys, fingers=(1, 2, 3), timeout_s: float = 10
             pass
     sub = session.declare_subscriber(keys.status("board-io"), on)
     try:
-        wait_until(lambda: all(seen.get("info", {}).get(f"writer_{i}") == me for i in fingers), timeout_s,
-                   what=f"board-io taking fingers {list(fingers)}' duties from this session")
+        try:
+            wait_until(lambda: all(seen.get("info", {}).get(f"writer_{i}") == me for i in fingers), timeout_s,
+                       what=f"board-io taking fingers {list(fingers)}' duties from this session")
+        except AssertionError as e:
+            info = seen.get("info", {})
+            raise AssertionError(f"{e}: this session {me}, board-io's writers "
+                                 f"{[info.get(f'writer_{i}') for i in fingers]}") from None
     finally:
         sub.undeclare()
