@@ -139,7 +139,6 @@ def test_a_duty_from_a_second_publisher_or_replayed_is_never_applied(stack_facto
         time.sleep(0.01)
     time.sleep(0.3)
     opened = [m.duty_pct[0] for m in w.truth_after(t0) if m.duty_pct[0] > 0.0]
-    wait_until(lambda: w.board[-1].writer_rejected >= n0 + sent, 5, what=f"{sent} foreign duties counted")
-    print(f"{sent} foreign duties on finger 1: {w.board[-1].writer_rejected - n0} refused, valve open in "
-          f"{len(opened)} truth samples")
+    print(f"{sent} foreign duties on finger 1: valve open in {len(opened)} truth samples")
     assert not opened, f"finger 1 opened to {max(opened)} % by a duty not from its controller"
+    wait_until(lambda: w.board[-1].writer_rejected >= n0 + sent, 5, what=f"{sent} foreign duties counted")
