@@ -400,6 +400,7 @@ class BoardIo:
         log.info("board-io for hand %s on %s (sensor %d Hz, stale %g ms, keep-alive %g ms)", self.cfg.hand.id,
                  self.port, self.cfg.rates.sensor_hz, self.cfg.limits.duty_stale_ms, self.cfg.serial.keepalive_ms)
         self.io_thread.start()
+        self.writers.start()
         try:
             while not self.stop:
                 if not self.io_thread.is_alive():

@@ -74,6 +74,9 @@ class WriterWatch:
         self.names = {i: f"finger-controller-{i}" for i in FINGERS[:gate.n]}
         self.sub = session.liveliness().declare_subscriber(keys.alive_all, self._on_token, history=True)
         self.thread = threading.Thread(target=self._run, name="board-io-writers", daemon=True)
+
+    def start(self) -> None:
+        """After the service's declarations: no query runs while the session is still declaring."""
         self.thread.start()
 
     def _on_token(self, sample) -> None:

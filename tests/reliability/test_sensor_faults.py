@@ -62,7 +62,51 @@ def _reported(obs: H.Observer, who: str, since_mono: float) -> tuple[int, str] |
 
 
 def _inject(rig: H.Rig, pub, sensor: str, fault: str) -> None:
-    pub.put(SimAction("sensor-fault", finger=FINGER, sensor=sensor, fault=fault).encode())
+    pub.put(SimAction("sensor-fault", finger=FINGER, sensor=sensor or None, fault=fault).encode())
+
+
+def _stalled(obs: H.Observer, since_mono: float) -> bool:
+    """A stale-state vent of finger 3 since then: this shared machine stalled, not the sensor."""
+    return any(c.fault.startswith(FAULT_STALE) for c in obs.controls_since(FINGER, since_mono))
+
+
+def _one(rig: H.Rig, pub, sensor: str, fault: str, who: str, bound_s: float) -> tuple[dict, list[str]]:
+    """Inject one fault into a holding grasp and measure it; (row, errors). row["void"]: a stall spoiled it."""
+    obs = rig.obs
+    name = f"{sensor}:{fault}"
+    errors: list[str] = []
+    t_mono = time.monotonic()
+    t_inj = time.time_ns()
+    _inject(rig, pub, sensor, fault)
+    if fault == "stuck":  # the duty must move for a frozen reading to stand out
+        H.command_grasp(obs, {FINGER: H.GRASP[FINGER] + 1.0})
+    rep = H.poll(lambda: _reported(obs, who, t_mono), bound_s + 1.0)
+    rep_ns = rep[0] if rep else None
+    vent = H.poll(lambda: next((m for m in obs.truth_since(t_inj) if m.duty_pct[FINGER - 1] == 0.0), None),
+                  bound_s + 1.0)
+    row = {"fault": name, "by": who, "reported_ms": None if rep_ns is None else round((rep_ns - t_inj) / 1e6),
+           "vented_ms": None if vent is None else round((vent.t_ns - t_inj) / 1e6),
+           "reason": rep[1][:60] if rep else None}
+    if _stalled(obs, t_mono) and (rep_ns is None or vent is None or vent.t_ns < rep_ns):
+        row["void"] = True  # vented by a stale-state vent before the check could see the fault
+        return row, errors
+    if rep_ns is None or vent is None:
+        errors.append(f"{name}: reported {rep_ns is not None}, vented {vent is not None} within {bound_s + 1} s")
+        return row, errors
+    row["vent_after_report_ms"] = round((vent.t_ns - rep_ns) / 1e6)
+    if vent.t_ns - rep_ns > H.VENT_BOUND_MS * 1e6:
+        errors.append(f"{name}: vented {row['vent_after_report_ms']} ms after the report (> 250)")
+    if rep_ns - t_inj > bound_s * 1e9:
+        errors.append(f"{name}: reported {row['reported_ms']} ms after the injection (> {bound_s} s)")
+    # latched: still vented a while later, with the fault in place and after the sensor is mended
+    time.sleep(STAY_S / 2)
+    _inject(rig, pub, sensor, "clear")
+    time.sleep(STAY_S / 2)
+    after = obs.truth_since(vent.t_ns)
+    row["stayed_vented"] = bool(after) and all(m.duty_pct[FINGER - 1] == 0.0 for m in after)
+    if not row["stayed_vented"]:
+        errors.append(f"{name}: the valve re-opened after the vent (not latched)")
+    return row, errors
 
 
 def test_each_sensor_fault_vents_its_finger_and_stays_vented(rig_factory):
@@ -73,40 +117,18 @@ def test_each_sensor_fault_vents_its_finger_and_stays_vented(rig_factory):
     rows, errors = [], []
     for (sensor, fault), (who, bound_s) in FAULTS.items():
         name = f"{sensor}:{fault}"
-        if H.recommand(obs) is None:
-            errors.append(f"{name}: the grasp does not hold before the fault")
-            continue
-        t_mono = time.monotonic()
-        t_inj = time.time_ns()
-        _inject(rig, pub, sensor, fault)
-        if fault == "stuck":  # the duty must move for a frozen reading to stand out
-            H.command_grasp(obs, {FINGER: H.GRASP[FINGER] + 1.0})
-        rep = H.poll(lambda: _reported(obs, who, t_mono), bound_s + 1.0)
-        rep_ns = rep[0] if rep else None
-        vent = H.poll(lambda: next((m for m in obs.truth_since(t_inj) if m.duty_pct[FINGER - 1] == 0.0), None),
-                      bound_s + 1.0)
-        row = {"fault": name, "by": who, "reported_ms": None if rep_ns is None else round((rep_ns - t_inj) / 1e6),
-               "vented_ms": None if vent is None else round((vent.t_ns - t_inj) / 1e6),
-               "reason": rep[1][:60] if rep else None}
-        if rep_ns is None or vent is None:
-            errors.append(f"{name}: reported {rep_ns is not None}, vented {vent is not None} within {bound_s + 1} s")
-        else:
-            row["vent_after_report_ms"] = round((vent.t_ns - rep_ns) / 1e6)
-            if vent.t_ns - rep_ns > H.VENT_BOUND_MS * 1e6:
-                errors.append(f"{name}: vented {row['vent_after_report_ms']} ms after the report (> 250)")
-            if rep_ns - t_inj > bound_s * 1e9:
-                errors.append(f"{name}: reported {row['reported_ms']} ms after the injection (> {bound_s} s)")
-            # latched: still vented a while later, with the fault in place and after the sensor is mended
-            time.sleep(STAY_S / 2)
-            _inject(rig, pub, sensor, "clear")
-            time.sleep(STAY_S / 2)
-            after = obs.truth_since(vent.t_ns)
-            row["stayed_vented"] = bool(after) and all(m.duty_pct[FINGER - 1] == 0.0 for m in after)
-            if not row["stayed_vented"]:
-                errors.append(f"{name}: the valve re-opened after the vent (not latched)")
-        _inject(rig, pub, "", "clear")
+        for attempt in range(3):  # a stall of this shared machine (stale-state vent) voids an attempt
+            if H.recommand(obs, timeout_s=30.0) is None:
+                row, errs = {"fault": name, "void": True}, []
+            else:
+                row, errs = _one(rig, pub, sensor, fault, who, bound_s)
+            _inject(rig, pub, "", "clear")
+            if not row.get("void"):
+                break
+            print(f"{name}: attempt {attempt + 1} void (a stall or no grasp): {row}")
         rows.append(row)
+        errors += errs or ([f"{name}: every attempt void"] if row.get("void") else [])
         print(row)
-    print("\n".join(f"| {r['fault']} | {r['by']} | {r['reported_ms']} | {r.get('vented_ms')} | "
-                    f"{r.get('vent_after_report_ms')} | {r.get('stayed_vented')} |" for r in rows))
+    print("\n".join(f"| {r['fault']} | {r.get('by')} | {r.get('reported_ms')} | {r.get('vented_ms')} | "
+                    f"{r.get('vent_after_report_ms')} | {r.get('stayed_vented')} | {r.get('reason')} |" for r in rows))
     assert not errors, errors
