@@ -24,13 +24,14 @@ import threading
 import time
 
 from softhand import protocol as p
+from softhand import realtime
 from softhand.bus import LatencyLog, Node
 from softhand.contract import FINGERS, BoardStatus, FingerCmd, FingerDuty, SensorFrame
+from softhand.hardware import LINK_ERRORS, BoardHardware, LinkError, SeqUnwrapper, resolve_port
 from softhand.plausibility import PressureWatch
 from softhand.sensors import pressure_adc_to_kpa
 from softhand.topics import TOPICS
 
-from .hardware import LINK_ERRORS, BoardHardware, LinkError, SeqUnwrapper, resolve_port
 from .state import DutyTable, LatencyStats, WriterGate
 from .writers import WriterWatch, source_zid
 
@@ -94,6 +95,7 @@ class BoardIo:
         self._last_periodic = 0.0
         self._last_change_key = None
         self._rate_mark = (time.monotonic(), 0)
+        self.gc_watch: realtime.GcWatch | None = None
 
         # one writer per finger (issue 15): the session holding alive/finger-controller-<i>, newer seq each time
         self.gate = WriterGate(self.n)
@@ -390,6 +392,8 @@ class BoardIo:
         info.update(port=self.port, link=self.link, last_error=self.last_error, board_kind=self.hw.info.board_kind,
                     firmware=self.hw.info.firmware,
                     sensor_hz_measured=round((self.sensor_frames - n0) / max(1e-6, now - t0), 1))
+        if self.gc_watch is not None:
+            info.update(self.gc_watch.info())
         for name, st in (("lat_sensor_to_write", self.lat_sensor), ("lat_pub_to_write", self.lat_pub)):
             for k, v in st.percentiles().items():
                 info[f"{name}_{k}"] = v
@@ -401,6 +405,7 @@ class BoardIo:
                  self.port, self.cfg.rates.sensor_hz, self.cfg.limits.duty_stale_ms, self.cfg.serial.keepalive_ms)
         self.io_thread.start()
         self.writers.start()
+        self.gc_watch = realtime.after_startup(self.cfg.realtime)
         try:
             while not self.stop:
                 if not self.io_thread.is_alive():
@@ -451,5 +456,7 @@ def main(args) -> int:
     from softhand.cli import hand_config
 
     cfg = hand_config(args)
-    svc = BoardIo(cfg, args.endpoint, getattr(args, "port", None), getattr(args, "zenoh_config", None))
+    rt = realtime.apply_scheduling(cfg.realtime)  # before the session: Zenoh's threads inherit it
+    svc = BoardIo(cfg, args.endpoint, args.port, args.zenoh_config)
+    svc.node.info.update(rt)
     return svc.run()

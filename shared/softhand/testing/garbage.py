@@ -48,7 +48,8 @@ def valid_sample(cls) -> dict:
         elif k == "map":
             d[name] = {"bad_msgs": 0}
     if cls.__name__ == "CalibrationModel":
-        d.update(degree=0, coeffs=[0.0], bic=[0.0], bend_min_deg=0.0, bend_max_deg=1.0)
+        d.update(degree=0, coeffs=[0.0], bic=[0.0], bend_min_deg=0.0, bend_max_deg=1.0, coeffs_unloading=None,
+                 fsr_exponent=1.0)
     if cls is FingerCmd:
         d.update(mode="idle")
     return d
@@ -65,7 +66,7 @@ def _mutate_value(rng: random.Random, spec, v):
     if choice == 3:
         return [rng.choice(WEIRD) for _ in range(rng.randrange(0, 6))]
     if choice == 4 and spec.kind in ("ints", "floats"):
-        return list(v) + [0] * rng.randrange(1, 400)  # huge / wrong-length arrays
+        return list(v or []) + [0] * rng.randrange(1, 400)  # huge / wrong-length arrays (v nil: optional)
     if choice == 5:
         return rng.choice([float("nan"), float("inf"), -float("inf")])
     if choice == 6:
