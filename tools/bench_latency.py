@@ -114,7 +114,7 @@ def start_profilers(pids: dict[str, int], out: Path, rate: int, seconds: float, 
     import subprocess
 
     out.mkdir(parents=True, exist_ok=True)
-    spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    exe = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
     procs = []
     d = str(max(1, int(seconds)))
     for name in PROFILED if spy else tuple(pids):
@@ -130,7 +130,7 @@ def start_profilers(pids: dict[str, int], out: Path, rate: int, seconds: float, 
         if not spy:
             continue
         raw = out / f"{name}-{rate}hz.txt"
-        cmd = [spy, "record", "--pid", str(pid), "--duration", d, "--rate", "200", "--format", "raw", "--native",
+        cmd = [exe, "record", "--pid", str(pid), "--duration", d, "--rate", "200", "--format", "raw", "--native",
                "--threads", "--output", str(raw)]  # --native cannot be --nonblocking
         procs.append((name, "py-spy", raw, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                                             text=True)))
