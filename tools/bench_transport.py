@@ -15,6 +15,8 @@ variants alternate `--repeat` times, so a load drift hits all of them alike:
     client-unix   through a router over unix sockets
     peer-tls-shm  peer-tls with the payload in Zenoh shared memory (zenoh.shm, unstable API)
     peer-tcp-shm  peer-tcp with shared memory
+    peer-tls-indirect  peer-tls with zenoh-python's default callback threads (every other variant runs the
+                  callbacks in Zenoh's receiving thread, as the services' control path does)
 
     .venv/bin/python tools/bench_transport.py --n 2000 --repeat 3
     .venv/bin/python tools/bench_transport.py --variants peer-tls,peer-unix --n 500 --repeat 1
@@ -37,15 +39,23 @@ from softhand import security
 PING, PONG = "softhand/hb/finger/1/duty", "softhand/hb/board/sensors"
 SEEN: dict[str, list] = {}  # per variant: what pong received, and how much of it in shared memory
 VARIANTS = ("peer-tls", "client-tls", "peer-tcp", "client-tcp", "peer-unix", "client-unix", "peer-tls-shm",
-            "peer-tcp-shm")
+            "peer-tcp-shm", "peer-tls-indirect")
 
 
-def parse(variant: str) -> tuple[str, str, bool]:
-    """'peer-tls-shm' -> ('peer', 'tls', True)."""
+def parse(variant: str) -> tuple[str, str, bool, bool]:
+    """'peer-tls-shm' -> ('peer', 'tls', shm True, direct True)."""
     parts = variant.split("-")
     if variant not in VARIANTS:
         raise SystemExit(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
-    return parts[0], parts[1], len(parts) > 2 and parts[2] == "shm"
+    return parts[0], parts[1], "shm" in parts[2:], "indirect" not in parts[2:]
+
+
+def handler(fn, direct: bool):
+    """The callback in Zenoh's receiving thread (`direct`, as the services run the control path) or, zenoh-python's
+    default, handed through a channel to a helper thread."""
+    import zenoh
+
+    return zenoh.handlers.Callback(fn, indirect=not direct)
 
 
 def config(mode: str, link: str, shm: bool, identity: str, listen: list[str], connect: list[str]):
@@ -73,7 +83,7 @@ def role_main(role: str, args: dict) -> None:
     """One end of the hop (or the router), in its own process; prints `ready`, runs until stdin closes."""
     import zenoh
 
-    mode, link, shm = args["mode"], args["link"], args["shm"]
+    mode, link, shm, direct = args["mode"], args["link"], args["shm"], args["direct"]
     if role == "router":
         cfg = config("router", link, False, "router", [args["router"]], [])
         cfg.insert_json5("connect/endpoints", "[]")
@@ -96,7 +106,7 @@ def role_main(role: str, args: dict) -> None:
         seen["n"] += 1
         seen["shm"] += x.payload.as_shm() is not None  # did it really arrive in shared memory?
         pub.put(x.payload)  # zero copy when it is in shared memory
-    s.declare_subscriber(PING, echo)
+    s.declare_subscriber(PING, handler(echo, direct))
     print("ready", flush=True)
     sys.stdin.read()
     s.close()
@@ -106,7 +116,7 @@ def role_main(role: str, args: dict) -> None:
 def ping(args: dict, n: int, size: int) -> list[float]:
     import zenoh
 
-    mode, link, shm = args["mode"], args["link"], args["shm"]
+    mode, link, shm, direct = args["mode"], args["link"], args["shm"], args["direct"]
     if mode == "peer":
         cfg = config("peer", link, shm, "finger-controller-1", [], [args["pong"]])
     else:
@@ -121,7 +131,7 @@ def ping(args: dict, n: int, size: int) -> list[float]:
                 raise
             time.sleep(0.1)
     got = threading.Event()
-    s.declare_subscriber(PONG, lambda x: got.set())
+    s.declare_subscriber(PONG, handler(lambda x: got.set(), direct))
     pub = s.declare_publisher(PING, express=True, priority=zenoh.Priority.REAL_TIME,
                               congestion_control=zenoh.CongestionControl.DROP)
     provider = zenoh.shm.ShmProvider.default_backend(1 << 20) if shm else None
@@ -154,12 +164,12 @@ def ping(args: dict, n: int, size: int) -> list[float]:
 
 
 def one(variant: str, n: int, size: int, tmp: str) -> list[float]:
-    mode, link, shm = parse(variant)
+    mode, link, shm, direct = parse(variant)
     env = dict(os.environ)
     env.pop(security.INSECURE_ENV, None)
     if link != "tls":
         env[security.INSECURE_ENV] = "1"
-    args = {"mode": mode, "link": link, "shm": shm, "pong": endpoint_for(link, tmp, f"pong-{variant}"),
+    args = {"mode": mode, "link": link, "shm": shm, "direct": direct, "pong": endpoint_for(link, tmp, f"pong-{variant}"),
             "router": endpoint_for(link, tmp, f"router-{variant}")}
     procs = []
     try:

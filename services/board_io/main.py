@@ -38,7 +38,7 @@ log = logging.getLogger("board-io")
 SERVICE = "board-io"
 ADC_MAX_WIRE = 1023  # the contract's ADC range; a board sending more is broken
 ON_CHANGE_MIN_S = 0.05  # board/status on change: at most 20 per second
-MAX_SLEEP_S = 0.02
+MAX_SLEEP_S = ON_CHANGE_MIN_S  # the safety clock sleeps to its next deadline (stale, keep-alive), at most this
 
 
 def encode_sensor_frame(seq, t_ns, board_us, flex, fsr, pressure, kpa) -> bytes:
