@@ -72,7 +72,7 @@ def apply_scheduling(rt_cfg) -> dict[str, str]:
             info["sched"] = f"fifo:{prio}"
         except (PermissionError, OSError) as e:  # no CAP_SYS_NICE, or a container without RT budget
             info["sched"] = f"other (fifo:{prio} refused: {e.strerror or e})"
-            log.warning("real-time priority %d refused (%s): running at normal priority", prio, e.strerror or e)
+            log.info("real-time priority %d refused (%s): running at normal priority", prio, e.strerror or e)
     else:
         info["sched"] = "other"
     nice = int(_setting(rt_cfg, "nice", ENV_NICE, 0))
