@@ -113,6 +113,9 @@ class RateLimitedLog:
 
 
 
+CALLBACKS_ENV = "SOFTHAND_CALLBACKS"  # `indirect`: every callback on zenoh-python's helper threads (benchmarks)
+
+
 class Node:
     """One service's presence on the bus."""
 
@@ -223,6 +226,8 @@ class Node:
 
     @staticmethod
     def _handler(fn: Callable, key: str | Topic, direct: bool | None):
+        if direct is None and os.environ.get(CALLBACKS_ENV, "").strip().lower() == "indirect":
+            direct = False  # benchmarks: zenoh-python's default everywhere, for the side-by-side
         if direct is None:
             topic = key if isinstance(key, Topic) else (TOPICS.of_key(key) or (None,))[0]
             direct = topic is not None and topic.qos.priority == "REAL_TIME"
