@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from softhand import fitting
+from softhand import force_models as FM
 
 
 def _synthetic_csv(path, seed=3):
@@ -43,9 +44,12 @@ def test_from_data_refits_offline(tmp_path):
         assert fm["degree"] == 4, fm
         assert fm["r2"] > 0.99 and fm["n"] == 600
         assert len(fm["bic"]) == 9 and int(np.argmin(fm["bic"])) == fm["degree"]
-        model = fitting.load_model(cal / f"finger{i}.json", finger=int(i))
+        model = fitting.load_model(cal / "candidates" / f"finger{i}.paper.json", finger=int(i))  # always kept
         assert model.degree == fm["degree"]
         assert abs(fitting.predict(model, 80.0) - sum(truth[int(i)])) < 0.02  # the quartic at x = 1
+        installed = fitting.load_model(cal / f"finger{i}.json", finger=int(i))  # the family chosen on held-out error
+        assert installed.family_name == doc["metrics"]["model_chosen"][i]
+        assert abs(FM.ModelEvaluator(installed)(0.0, 80.0)[0] - sum(truth[int(i)])) < 0.02
     for f in ("report.md", "calibration-fit.png", "calibration-bic.png", "calibration-data.csv"):
         assert (out / f).exists(), f
     assert "| 1 | 4 |" in (out / "report.md").read_text()

@@ -92,7 +92,7 @@ def press_sim(sup: Supervisor, finger: int, d_mm: float, timeout_s: float = 60.0
     """
     from .step_response import wait_returned
 
-    sup.place("scale", distance_mm=_distances(finger, d_mm), trial_seed=sup.seed())
+    sup.place("scale", distance_mm=_distances(finger, d_mm), trial_seed=sup.seed(), timeout_s=6.0)
     sup.vent_all()
     wait_returned(sup, finger)
     sup.sleep(0.2)
