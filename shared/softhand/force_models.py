@@ -44,6 +44,11 @@ def family_of(model) -> str:
     return str(getattr(model, "family", None) or "paper")
 
 
+def model_name(model) -> str:
+    """`<family>` or, with a per-part correction from the scale, `<family>+scale` (reports, files)."""
+    return family_of(model) + ("+scale" if (getattr(model, "scale_n", None) or 0) > 0 else "")
+
+
 def opt(model, name: str, default: float) -> float:
     """A model field that is nil in files written before decision 0023: its neutral value."""
     v = getattr(model, name, None)
@@ -508,6 +513,8 @@ def free_space_held_out(family: str, bend, force, max_degree: int, beta: float, 
 def choose(fits: dict, wanted: str = "auto") -> str:
     """The family to install: `wanted`, or with auto the smallest held-out RMS (ties: the paper)."""
     if wanted != "auto":
+        if wanted + "+scale" in fits:  # the family asked for, with its per-part correction when fitted
+            return wanted + "+scale"
         if wanted not in fits:
             raise ValueError(f"model family {wanted!r} was not fitted (have {sorted(fits)})")
         return wanted

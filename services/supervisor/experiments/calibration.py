@@ -292,11 +292,14 @@ def scale_step(sup: Supervisor, cfg, fingers, cands: dict, results=None) -> dict
         info[i] = SC.apply_scale(cfg, i, cands[i], presses.get(i, []))
         for fam, d in info[i].items():
             if "error" in d:
-                say(f"[calibration] finger {i} {fam}: no scale correction: {d['error']}")
-            else:
+                say(f"[calibration] finger {i} {fam}: {d['error']}")
+            elif "gain" in d:
                 say(f"[calibration] finger {i} {fam}: gain {d['gain']:.3f}, offset {d['offset_n']:+.3f} N, "
-                    f"F_i share {d['internal_gain']:+.2f}, creep {d['creep_per_decade']:.3f}/decade; held-out "
-                    f"scale RMS {d['scale_held_out_rms_n']:.3f} N")
+                    f"F_i share {d['internal_gain']:+.2f}, creep {d['creep_per_decade']:.3f}/decade, FSR hysteresis "
+                    f"{d['fsr_hyst']:.2f}; held-out scale RMS {d['scale_held_out_rms_n']:.3f} N "
+                    f"({d['scale_held_out_folds']} held forces)")
+            else:
+                say(f"[calibration] finger {i} {fam}: scale RMS {d['scale_rms_n']:.3f} N uncorrected")
     sup.vent_all()
     sup.place("none")
     return info
@@ -335,8 +338,8 @@ def run(sup: Supervisor | None, results, args: CalibrationConfig) -> None:
     src = f"softhand calibrate ({'sim' if sup.is_sim else 'hand'} {sup.hand_id}, {reps} ramps to {kpa:g} kPa, " \
           f"{'scale presses, ' if scale_info else ''}seed {args.seed}, {results.out.name})"
     paths = write_models(cfg, fits, src, cands)
-    m["models"] = family_metrics(cands, {i: paths[i][1].family_name for i in paths}, scale_info)
-    m["model_chosen"] = {str(i): paths[i][1].family_name for i in paths}
+    m["models"] = family_metrics(cands, {i: FM.model_name(paths[i][1]) for i in paths}, scale_info)
+    m["model_chosen"] = {str(i): FM.model_name(paths[i][1]) for i in paths}
     m["scale"] = bool(scale_info)
     m["peak_duty_pct"] = {str(i): float(np.median([p[i] for p in peaks])) for i in fingers}
     _store_fit_metrics(results, fits, paths)
@@ -374,8 +377,8 @@ def run_from_data(results, args: CalibrationConfig) -> None:
     cands = fit_candidates(cfg, data)
     paths = write_models(cfg, fits, f"softhand calibrate --from-data {path.resolve()}", cands)
     results.metrics.update({"source": f"from-data {path}", "fingers_calibrated": sorted(data)})
-    results.metrics["models"] = family_metrics(cands, {i: paths[i][1].family_name for i in paths})
-    results.metrics["model_chosen"] = {str(i): paths[i][1].family_name for i in paths}
+    results.metrics["models"] = family_metrics(cands, {i: FM.model_name(paths[i][1]) for i in paths})
+    results.metrics["model_chosen"] = {str(i): FM.model_name(paths[i][1]) for i in paths}
     _store_fit_metrics(results, fits, paths)
     for i, fit in fits.items():
         say(f"[calibration] finger {i}: degree {fit.degree}, R² {fit.r2:.4f}, n {fit.n} -> {paths[i][0]}")
@@ -417,5 +420,5 @@ def ensure_calibrated(sup: Supervisor, results, fingers, reps: int = 6, pressure
         wait_model_loaded(sup, i, paths[i][1])
     info["action"] = f"quick calibration ({reps} ramps)"
     info["fits"] = {str(i): {"degree": f.degree, "r2": f.r2} for i, f in fits.items()}
-    info["model_chosen"] = {str(i): paths[i][1].family_name for i in paths}
+    info["model_chosen"] = {str(i): FM.model_name(paths[i][1]) for i in paths}
     return info

@@ -272,13 +272,12 @@ def model_files(cfg, finger: int) -> tuple[dict, object]:
 
     path = cfg.calibration_path(finger)
     out = {}
-    for fam in C.MODEL_FAMILIES:
-        p = candidate_path(path, fam)
-        if p.exists():
-            try:
-                out[fam] = fitting.load_model(p, finger)
-            except fitting.ModelFileError as e:
-                say(f"[estimation-accuracy] {e}: left out")
+    for p in sorted(candidate_path(path, "x").parent.glob(f"{path.stem}.*.json")):
+        name = p.name[len(path.stem) + 1:-len(".json")]
+        try:
+            out[name] = fitting.load_model(p, finger)
+        except fitting.ModelFileError as e:
+            say(f"[estimation-accuracy] {e}: left out")
     installed = fitting.load_model(path, finger) if path.exists() else None
     return out, installed
 
@@ -310,10 +309,13 @@ def compare_models(sup, results, finger: int, holds: list) -> None:
     cands, installed = model_files(sup.cfg, finger)
     if installed is None:
         return
-    m["model_chosen"] = str(installed.family_name)
+    from softhand.force_models import model_name
+
+    chosen = model_name(installed)
+    m["model_chosen"] = chosen
     models = dict(cands)
-    if str(installed.family_name) not in models or models[str(installed.family_name)].created_ns != installed.created_ns:
-        models[str(installed.family_name)] = installed  # the installed model is what the live estimates used
+    if chosen not in models or models[chosen].created_ns != installed.created_ns:
+        models[chosen] = installed  # the installed model is what the live estimates used
     out = {}
     for name, model in models.items():
         errs = [hold_errors(sup.cfg, finger, model, cap, op) for _d, cap, op in holds]

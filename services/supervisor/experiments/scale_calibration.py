@@ -16,6 +16,7 @@ scale reading at each step (N, or grams with a `g`).
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 
@@ -240,44 +241,64 @@ def _fit(series: list) -> FM.ScaleFit:
     return FM.fit_scale_correction(*cat, hyst_u=hyst)
 
 
-def apply_scale(cfg, finger: int, cands: dict, presses: list) -> dict:
-    """Fit each family's correction on all presses and its held-out error leaving one press out.
+def _segments(series: list) -> list[tuple]:
+    """Split each press's readings into its kept windows (one force each): the held-out folds."""
+    out = []
+    for raw, fi, load, ref, hyst in series:
+        cut = np.flatnonzero(np.abs(np.diff(ref)) > 0.15) + 1  # a step between two windows' forces
+        for idx in np.split(np.arange(ref.size), cut):
+            if idx.size >= 10:
+                out.append((raw[idx], fi[idx], load[idx], ref[idx], {sp: u[idx] for sp, u in hyst.items()}))
+    return out
 
-    Sets gain/offset/internal_gain/creep and held_out_rms_n (the RMS over the held-out presses'
-    readings, pooled with the free-space held-out RMS: root of the mean of both mean squares).
-    Returns per-family metrics. A family whose correction cannot be fitted keeps no correction
-    and is reported with its error.
+
+def apply_scale(cfg, finger: int, cands: dict, presses: list) -> dict:
+    """For each family: the uncorrected model's error on the scale, and a corrected variant `<family>+scale`.
+
+    The paper's model stays as it is (`paper`, the paper's method); `<family>+scale` is added to
+    `cands` with its gain/offset/F_i share/creep/hysteresis fitted on every press, and its held-out
+    error from leaving out each held force (window) in turn. held_out_rms_n of every candidate is
+    the root of the mean of the free-space and the scale mean squares. Returns per-name metrics.
     """
     info = {}
-    for fam, fit in cands.items():
-        series = _series(cfg, finger, fit, presses)
+    for fam in list(cands):
+        fit = cands[fam]
+        free_rms = max(fit.held_out_rms_n, 0.0)
+        segs = _segments(_series(cfg, finger, fit, presses))
+        if not segs:
+            info[fam] = {"error": "no steady scale readings"}
+            continue
+        ref_all = np.concatenate([sg[3] for sg in segs])
+        raw_all = np.concatenate([sg[0] for sg in segs])
+        plain_rms = float(np.sqrt(np.mean((np.maximum(raw_all, 0.0) - ref_all) ** 2)))
+        fit.held_out_rms_n = math.sqrt(0.5 * (plain_rms ** 2 + free_rms ** 2))
+        info[fam] = {"scale_rms_n": plain_rms, "free_space_held_out_rms_n": free_rms,
+                     "held_out_rms_n": fit.held_out_rms_n, "scale_readings": int(ref_all.size)}
         try:
             sq, cnt = 0.0, 0
-            for j in range(len(series)):
-                train = [s for k, s in enumerate(series) if k != j]
-                if not train:
-                    continue
-                sf = _fit(train)
-                raw, fi, load, ref, hyst = series[j]
-                pred = corrected(raw, fi, load, sf, hyst.get(sf.fsr_hyst_span))
+            for j in range(len(segs)):
+                sf = _fit([sg for k, sg in enumerate(segs) if k != j])
+                raw, fi, load, ref, hyst = segs[j]
+                pred = np.maximum(corrected(raw, fi, load, sf, hyst.get(sf.fsr_hyst_span)), 0.0)
                 sq += float(np.sum((pred - ref) ** 2))
                 cnt += ref.size
-            allf = _fit(series)
+            allf = _fit(segs)
         except ValueError as e:
-            info[fam] = {"error": str(e)}
+            info[fam + "+scale"] = {"error": str(e)}
             continue
-        scale_rms = math.sqrt(sq / cnt) if cnt else allf.rms_after_n
-        free_rms = fit.held_out_rms_n
-        fit.gain, fit.offset_n, fit.internal_gain = allf.gain, allf.offset_n, allf.internal_gain
-        fit.creep_per_decade, fit.scale_n = allf.creep_per_decade, allf.n
-        fit.fsr_hyst, fit.fsr_hyst_span = allf.fsr_hyst, allf.fsr_hyst_span
-        fit.held_out_rms_n = math.sqrt(0.5 * (scale_rms ** 2 + max(free_rms, 0.0) ** 2))
-        info[fam] = {"gain": allf.gain, "offset_n": allf.offset_n, "internal_gain": allf.internal_gain,
-                     "creep_per_decade": allf.creep_per_decade, "fsr_hyst": allf.fsr_hyst,
-                     "fsr_hyst_span": allf.fsr_hyst_span, "scale_readings": allf.n,
-                     "scale_rms_uncorrected_n": allf.rms_before_n, "scale_rms_fit_n": allf.rms_after_n,
-                     "scale_held_out_rms_n": scale_rms, "free_space_held_out_rms_n": free_rms,
-                     "held_out_rms_n": fit.held_out_rms_n}
+        scale_rms = math.sqrt(sq / cnt)
+        c = copy.deepcopy(fit)
+        c.gain, c.offset_n, c.internal_gain = allf.gain, allf.offset_n, allf.internal_gain
+        c.creep_per_decade, c.scale_n = allf.creep_per_decade, allf.n
+        c.fsr_hyst, c.fsr_hyst_span = allf.fsr_hyst, allf.fsr_hyst_span
+        c.held_out_rms_n = math.sqrt(0.5 * (scale_rms ** 2 + free_rms ** 2))
+        cands[fam + "+scale"] = c
+        info[fam + "+scale"] = {"gain": allf.gain, "offset_n": allf.offset_n, "internal_gain": allf.internal_gain,
+                                "creep_per_decade": allf.creep_per_decade, "fsr_hyst": allf.fsr_hyst,
+                                "fsr_hyst_span": allf.fsr_hyst_span, "scale_readings": allf.n,
+                                "scale_rms_uncorrected_n": allf.rms_before_n, "scale_rms_fit_n": allf.rms_after_n,
+                                "scale_held_out_rms_n": scale_rms, "scale_held_out_folds": len(segs),
+                                "free_space_held_out_rms_n": free_rms, "held_out_rms_n": c.held_out_rms_n}
     return info
 
 
