@@ -27,14 +27,18 @@ def test_scale_calibration_then_every_model_on_the_same_readings(tmp_path):
     m = json.loads((out1 / "results.json").read_text())["metrics"]
     assert m["scale"] is True and m["sim_profile"] == "realistic"
     fams = m["models"]["3"]["families"]
-    assert set(fams) == FAMILIES
+    assert set(fams) == FAMILIES | {f + "+scale" for f in FAMILIES}  # the paper's own always among them
     for f, v in fams.items():
-        assert v["scale_n"] >= 50, (f, v)  # fitted on scale readings
-        assert 0.5 <= v["gain"] <= 2.0 and v["held_out_rms_n"] > 0.0
+        assert v["held_out_rms_n"] > 0.0
+        if f.endswith("+scale"):
+            assert v["scale_n"] >= 50, (f, v)  # fitted on scale readings
+            assert 0.5 <= v["gain"] <= 2.0
+        else:
+            assert v["scale_n"] == 0 and v["gain"] == 1.0  # uncorrected: `paper` is the paper's method
     chosen = m["model_chosen"]["3"]
     assert chosen == min(fams, key=lambda f: (round(fams[f]["held_out_rms_n"], 6), f != "paper"))
-    assert json.loads((cal / "finger3.json").read_text())["family"] == chosen
-    for f in FAMILIES:
+    assert json.loads((cal / "finger3.json").read_text())["family"] == chosen.removesuffix("+scale")
+    for f in fams:
         assert (cal / "candidates" / f"finger3.{f}.json").exists()
 
     p = subprocess.run([sys.executable, "-m", "softhand", "experiment", "estimation-accuracy", "--sim",
@@ -43,7 +47,7 @@ def test_scale_calibration_then_every_model_on_the_same_readings(tmp_path):
     assert p.returncode == 0, p.stdout[-4000:] + p.stderr[-4000:]
     e = json.loads((out2 / "results.json").read_text())["metrics"]
     assert e["calibration"]["action"] == "existing models"
-    assert set(e["models"]) == FAMILIES and e["model_chosen"] == chosen
+    assert set(e["models"]) == set(fams) and e["model_chosen"] == chosen
     paper, best = e["models"]["paper"], e["models"][chosen]
     # the chosen model, corrected on the scale, does better than the paper's on the same readings
     assert best["single_error_rms_n"] < paper["single_error_rms_n"]
