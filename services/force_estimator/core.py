@@ -22,6 +22,7 @@ import numpy as np
 from softhand.contract import FINGERS, CalibrationModel, FingerState, SensorFrame
 from softhand.filters import ContactDetector, FrameClock, make_filter
 from softhand.fitting import Predictor
+from softhand.slip import SlipDetector
 
 LUT_SIZE = 1024  # the contract carries 10-bit ADC counts (0..1023)
 
@@ -79,6 +80,8 @@ class FingerChannel:
         self.bend_filter = make_filter(est, sample_hz)
         self.detector = ContactDetector(est.contact_on_n, est.contact_off_n)
         self.predictor: Predictor | None = None  # swapped atomically by set_model
+        self.slip = SlipDetector()
+        self.t_s = 0.0  # board time since start, from the frame clock (the slip detector's clock)
 
     @property
     def model(self) -> CalibrationModel | None:
@@ -88,7 +91,8 @@ class FingerChannel:
     def set_model(self, model: CalibrationModel | None) -> None:
         self.predictor = None if model is None else Predictor(model)
 
-    def step(self, seq: int, t_ns: int, flex_adc: int, fsr_adc: int, dt_s: float) -> FingerState:
+    def step(self, seq: int, t_ns: int, flex_adc: int, fsr_adc: int, dt_s: float,
+             pressure_kpa: float = math.nan) -> FingerState:
         # filters can leave -2e-16 after a step to zero: clamp into the contract's ranges
         f_m = min(max(self.force_filter.update(self.force_lut[fsr_adc], dt_s), 0.0), 1000.0)
         bend = min(max(self.bend_filter.update(self.bend_lut[flex_adc], dt_s), -360.0), 360.0)
@@ -109,10 +113,15 @@ class FingerChannel:
         elif raw < -1000.0:
             raw = -1000.0
         f_c = raw if raw > 0.0 else 0.0
+        contact = self.detector.update(f_c)
+        self.t_s += dt_s
+        sl = self.slip.update(self.t_s, f_c, bend, pressure_kpa, contact)
+        rate = sl.rate_n_s if -1e4 < sl.rate_n_s < 1e4 else (1e4 if sl.rate_n_s > 0 else -1e4)
         return FingerState(
             finger=self.finger, seq=seq, t_ns=t_ns, bend_deg=bend, force_measured_n=f_m,
             force_internal_n=f_i, force_contact_n=f_c, force_contact_raw_n=raw,
-            contact=self.detector.update(f_c), saturated=self.sat_lut[fsr_adc], model_degree=degree,
+            contact=contact, saturated=self.sat_lut[fsr_adc], model_degree=degree,
+            slip=sl.slip, slip_rate_n_s=rate, slip_events=sl.events,
         )
 
 
@@ -138,5 +147,5 @@ class Estimator:
     def step(self, frame: SensorFrame) -> list[FingerState]:
         with self._lock:  # one frame at a time: the filters are stateful
             dt = self.clock.dt(frame.board_us)
-            seq, t_ns, flex, fsr = frame.seq, frame.t_ns, frame.flex_adc, frame.fsr_adc
-            return [ch.step(seq, t_ns, flex[i - 1], fsr[i - 1], dt) for i, ch in self.channels.items()]
+            seq, t_ns, flex, fsr, kpa = frame.seq, frame.t_ns, frame.flex_adc, frame.fsr_adc, frame.pressure_kpa
+            return [ch.step(seq, t_ns, flex[i - 1], fsr[i - 1], dt, kpa[i - 1]) for i, ch in self.channels.items()]

@@ -235,6 +235,7 @@ class RealFinger:
         self.scatter = 1.0
         self.at_rest = True
         self.m_in = 0.0  # supply draw of the last step, kg/s
+        self.load_n = 0.0  # the object's load on this finger, as an opening contact force (Hand._finger_load)
         # sensor states
         self.fsr_load = 0.0
         self.fsr_u = 0.0  # 0 = loading branch, 1 = unloading branch
@@ -290,6 +291,7 @@ class RealFinger:
         kp, b_dt, p0, thm = self.k_p, self.b / dt, self.p0, self.th_max
         pe = self.p_eff + self.creep_c * self.z_creep
         thc, ka, kb = self.th_c, self.ka, self.kb
+        load = self.load_n if thc != math.inf else 0.0
         hi = thm * (1.0 - 1e-9)
         th = th0
         for _ in range(30):
@@ -298,7 +300,7 @@ class RealFinger:
                 fo, dfo = ka * x + kb * x * x, ka + 2.0 * kb * x
             else:
                 fo, dfo = 0.0, 0.0
-            g = kp * (pe + p0 * math.log(1.0 - th / thm)) - fo - b_dt * (th - th0)
+            g = kp * (pe + p0 * math.log(1.0 - th / thm)) - fo - load - b_dt * (th - th0)
             dg = -kp * p0 / (thm - th) - dfo - b_dt
             step = g / dg
             th_new = th - step
@@ -445,6 +447,7 @@ class Hand:
         self._h = 0.0
         for f in self.fingers:
             f.clear_contact()
+        self._unload()
 
     def place(self, kind: str, distance_mm=None, trial_seed: int | None = None, scene_id: int = 0) -> None:
         """Put an object (or none) in the hand's reach; per-trial properties from trial_seed."""
@@ -529,6 +532,30 @@ class Hand:
         self._slip_v = 0.0
         for f in self.fingers:
             f.clear_contact()
+        self._unload()
+
+    def _unload(self) -> None:
+        if self.real:
+            for f in self.fingers:
+                f.load_n = 0.0
+
+    def _finger_load(self, a: float, b: float, c: float, load_total_n: float) -> None:
+        """The object's load on the fingers (realistic / harsh; docs/sim.md "Inertial load on the fingers").
+
+        The fingers point down at the object (the hand above it, arm.finger_load): the load the
+        pads carry by friction (m (g + a) while the object sticks, the kinetic mu N while it slides)
+        pulls each pad down, shared in proportion to the normal forces (friction ~ normal force).
+        On a finger bent towards the object that pull has a moment arm equal to the contact point's
+        lateral deflection L reach(theta), and opens the finger: in the torque balance it acts as a
+        contact force T_i L reach(theta) / contact_arm against the pressure's.
+        """
+        tot = a + b + c
+        for f, fi in zip(self.fingers, (a, b, c)):
+            if tot <= 0.0 or f.th_c == math.inf:
+                f.load_n = 0.0
+                continue
+            lever = f.m.length_mm * reach(f.theta * _DEG) / f.m.contact_arm_mm
+            f.load_n = load_total_n * fi / tot * lever
 
     # ------------------------------------------------------------ dynamics
     def _arm_accel(self) -> float:
@@ -668,7 +695,8 @@ class Hand:
                 self._drop()
                 return
             m = self.mass
-            excess = m * (self.scene.arm.g_m_s2 + acc) - self.mu * (a + b + c)
+            weight = m * (self.scene.arm.g_m_s2 + acc)
+            excess = weight - self.mu * (a + b + c)
             v = self._slip_v
             if excess > 0.0 or v > 0.0:
                 v += excess / m * self.dt
@@ -678,6 +706,11 @@ class Hand:
                 self.slip_mm += v * self.dt * 1000.0
                 if self.slip_mm > self.scene.arm.slip_drop_mm:
                     self._drop()
+                    return
+            if self.real and self.scene.arm.finger_load:
+                self._finger_load(a, b, c, self.mu * (a + b + c) if self._slip_v > 0.0 else weight)
+        elif self.real:
+            self._unload()  # on the table: the table carries the weight
 
     def _check_rest(self) -> None:
         """A repetition ends when the finger is back at rest; the next one gets a new scatter gain.

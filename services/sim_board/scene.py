@@ -157,6 +157,9 @@ class ArmModel:
     shake_pulse_min_s: float = _f(0.08, 0.005, 10.0)
     shake_pulse_max_s: float = _f(0.20, 0.005, 10.0)
     slip_drop_mm: float = _f(5.0, 0.01, 1000.0)
+    # realistic / harsh: the load the pads carry by friction opens the fingers (the hand above the object,
+    # fingers pointing down); false: the load acts on the slip only (docs/sim.md "Inertial load on the fingers")
+    finger_load: bool = _f(True)
 
 
 @dataclass

@@ -200,8 +200,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("grasp", help="the paper's grasp: finger 3 at F, fingers 1 and 2 at F/2, by approach")
     _common(p)
-    p.add_argument("--force", type=float, required=True, metavar="N",
-                   help="contact force of finger 3 in N (fingers 1 and 2 get half each)")
+    p.add_argument("--force", type=float, default=None, metavar="N",
+                   help="contact force of finger 3 in N (fingers 1 and 2 get half each); required unless --adaptive")
+    p.add_argument("--adaptive", action="store_true",
+                   help="find the force: touch, stiffness, start low, raise on slip up to a stiffness-derived limit "
+                        "(softhand.policy, docs/decisions/0024); holds with slip reactions until --hold-s / Ctrl-C")
     p.add_argument("--mode", choices=("approach", "force"), default="approach",
                    help="approach: ramp until contact first; force: PI at once (default: approach)")
     p.add_argument("--hold-s", type=float, default=0.0,
@@ -246,6 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--baseline-trials", type=int, default=None, help="safe-grasp: trials of the fixed baseline")
     p.add_argument("--matched-trials", type=int, default=None, help="safe-grasp: trials of the duty-matched baseline")
     p.add_argument("--shake-s", type=float, default=None, metavar="S", help="safe-grasp: shake duration in s")
+    p.add_argument("--policy", choices=("fixed", "adaptive", "both"), default=None,
+                   help="safe-grasp: fixed set-points (default), the adaptive grasp (one command for every object, "
+                        "--trials per object; docs/decisions/0024) or both in one run")
 
     p = sub.add_parser("demo", help="start the simulated hand and run a short version of every experiment")
     _common(p)

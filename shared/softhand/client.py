@@ -214,7 +214,12 @@ def cmd(args) -> int:
 
 
 def grasp(args) -> int:
+    if getattr(args, "adaptive", False):
+        return grasp_adaptive(args)
     f = args.force
+    if f is None:
+        _err("grasp needs --force N (or --adaptive)")
+        return 2
     if getattr(args, "no_lease", False):
         cmds = {i: FingerCmd(args.mode, target_n=(f if i == 3 else f / 2.0), source="cli grasp") for i in FINGERS}
         return _send(args, cmds)
@@ -222,6 +227,101 @@ def grasp(args) -> int:
     cmds = {i: FingerCmd(args.mode, target_n=(f if i == 3 else f / 2.0), source="cli grasp", seq=seq,
                          issued_ns=time.time_ns(), lease_s=GRASP_LEASE_S) for i in FINGERS}
     return _send(args, cmds, hold_s=float(getattr(args, "hold_s", 0.0) or 0.0))
+
+
+def grasp_adaptive(args) -> int:
+    """`softhand grasp --adaptive`: softhand.policy on leased commands; slip reactions until --hold-s / Ctrl-C."""
+    import dataclasses
+    import signal
+
+    from .fitting import load_model
+    from .policy import AdaptiveGrasp, PolicyParams, run_adaptive
+
+    if args.force is not None:
+        _err("grasp --adaptive finds the force itself: drop --force")
+        return 2
+    cfg = _hand_cfg(args)
+    res = {}
+    for i in FINGERS:
+        try:
+            res[i] = float(load_model(cfg.calibration_path(i), i).residual_std_n)
+        except Exception:  # no model: the policy's default residual
+            pass
+    pol = AdaptiveGrasp(PolicyParams.from_config(cfg, res))
+    hand = _connect(args, cfg)
+    if hand is None:
+        return 1
+    seq = [time.time_ns() // 1000]
+    cmds: dict[int, FingerCmd] = {}
+
+    def command(targets, mode):
+        seq[0] += 1
+        new = {i: FingerCmd(mode, target_n=f, source="cli grasp", seq=seq[0], issued_ns=time.time_ns(),
+                            lease_s=GRASP_LEASE_S) for i, f in targets.items()}
+        vs = hand.commands(new, timeout_s=ANSWER_TIMEOUT_S)
+        for i, v in vs.items():
+            if not v.accepted:
+                raise HandError(f"finger {i}: {v.reason}")
+        cmds.update(new)
+
+    def renew():
+        for i, c in cmds.items():
+            hand.put_command(i, dataclasses.replace(c, issued_ns=time.time_ns()))
+
+    stop = {"now": False}
+    old = signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("now", True))
+    rc = 0
+    last_renew = [time.monotonic()]
+
+    def sleep(s):
+        if time.monotonic() - last_renew[0] >= GRASP_RENEW_S:
+            renew()
+            last_renew[0] = time.monotonic()
+        time.sleep(s)
+
+    n_log = [0]
+
+    def show(_d=None):
+        for t, ph, ev in pol.log[n_log[0]:]:
+            if ev:
+                print(f"{ph}: {ev}", flush=True)
+        n_log[0] = len(pol.log)
+
+    hold_s = float(getattr(args, "hold_s", 0.0) or 0.0)
+    try:
+        with hand:
+            try:
+                d = run_adaptive(pol, hand._observe, command, until=lambda d: (show(), d.ready or stop["now"])[1],
+                                 sleep=sleep, timeout_s=2.0 * pol.params.phase_timeout_s + 2.0)
+                if not d.ready:
+                    _err(f"not ready (phase {pol.phase}): releasing")
+                    rc = 1
+                else:
+                    print(f"ready to lift at {pol.force_n:.2f} N (limit {pol.limit_n:.2f} N); reacting to slip, "
+                          + (f"releasing in {hold_s:g} s" if hold_s > 0 else "Ctrl-C releases"), flush=True)
+                    t_end = time.monotonic() + hold_s if hold_s > 0 else float("inf")
+                    while not stop["now"] and time.monotonic() < t_end:
+                        obs = hand._observe()
+                        if obs:
+                            dd = pol.step(time.monotonic(), obs)
+                            if dd.targets:
+                                command(dd.targets, dd.mode)
+                            show()
+                        sleep(0.02)
+            except KeyboardInterrupt:
+                pass
+            except HandError as e:
+                _err(f"adaptive grasp: {e}")
+                rc = 1
+            finally:
+                seq[0] += 1
+                for i in FINGERS:
+                    hand.put_command(i, FingerCmd("idle", source="cli grasp", seq=seq[0], issued_ns=time.time_ns()))
+                print(f"released: every finger idle (final force {pol.force_n:.2f} N, {len(pol.raises)} raises)",
+                      flush=True)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    return rc
 
 
 def release(args) -> int:

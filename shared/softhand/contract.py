@@ -250,6 +250,12 @@ class FingerState(Message):
     contact: Annotated[bool, "contact flag (with hysteresis)"]
     saturated: Annotated[bool, "the FSR reading is at its top of range"] = False
     model_degree: Annotated[int, Range(-1, 32), "degree of the internal-force model; -1 = no model"] = -1
+    # contact quality (issue 19, softhand.slip): incipient slip at a steady drive
+    slip: Annotated[bool, "incipient slip: the contact force fell fast (or the bend moved) while the chamber "
+                          "pressure did not fall; held 0.25 s after the last detection"] = False
+    slip_rate_n_s: Annotated[float, Range(-1e4, 1e4), Unit("N/s"),
+                             "the contact force's drop rate over the last 0.1 s (least squares; > 0 falling)"] = 0.0
+    slip_events: Annotated[Count, "slip episodes of this finger since the estimator started"] = 0
 
 
 @message

@@ -136,6 +136,7 @@ class Hand:
         self._state: dict[int, FingerState] = {}
         self._state_n: dict[int, int] = {i: 0 for i in FINGERS}
         self._control: dict[int, FingerControl] = {}
+        self._adaptive = None  # (stop event, thread) of an adaptive grasp's slip reactions
         self._subs: list = []
         self._closed = False
         try:
@@ -263,13 +264,82 @@ class Hand:
         return Verdict(i, False, f"no answer on {self.keys.cmd(i)} within {timeout_s:g} s "
                                  f"(is finger-controller-{i} running?)")
 
-    def grasp(self, force_n: float, *, mode: str = "approach", timeout_s: float = 1.0) -> dict[int, Verdict]:
-        """The paper's grasp: finger 3 (opposable) at force_n, fingers 1 and 2 at force_n / 2 each."""
+    def grasp(self, force_n: float | None = None, *, mode: str = "approach", timeout_s: float = 1.0,
+              adaptive: bool = False, params=None, settle_timeout_s: float = 20.0):
+        """The paper's grasp: finger 3 (opposable) at force_n, fingers 1 and 2 at force_n / 2 each.
+
+        adaptive=True finds the force instead (softhand.policy, docs/decisions/0024): it blocks until the
+        grasp is ready to lift (touch, stiffness, starting force; at most settle_timeout_s), then keeps
+        reacting to slip in a background thread until release() or close(). Returns the
+        AdaptiveGrasp (its .summary(): stiffness, limit, force, raises) instead of the verdicts.
+        `params`: a softhand.policy.PolicyParams (default: its defaults).
+        """
+        if adaptive:
+            return self._grasp_adaptive(params, timeout_s, settle_timeout_s)
+        if force_n is None:
+            raise ValueError("grasp needs force_n (or adaptive=True)")
         f = float(force_n)
         return self.commands({i: (mode, {"target_n": f if i == 3 else f / 2.0}) for i in FINGERS}, timeout_s)
 
+    def _observe(self):
+        from .policy import FingerObs
+
+        out = {}
+        for i in FINGERS:
+            s, c = self.state(i), self.control(i)
+            if s is None or c is None:
+                return None
+            out[i] = FingerObs(s.force_contact_n, s.bend_deg, s.contact, c.mode, s.slip_events)
+        return out
+
+    def _grasp_adaptive(self, params, timeout_s: float, settle_timeout_s: float):
+        from .policy import AdaptiveGrasp, PolicyParams, run_adaptive
+
+        self._stop_adaptive()
+        pol = AdaptiveGrasp(params or PolicyParams())
+        lock = threading.Lock()
+
+        def command(targets, mode):
+            vs = self.commands({i: (mode, {"target_n": f}) for i, f in targets.items()}, timeout_s)
+            bad = {i: v.reason for i, v in vs.items() if not v.accepted}
+            if bad:
+                raise HandError(f"adaptive grasp: commands rejected: {bad}")
+
+        d = run_adaptive(pol, self._observe, command, until=lambda d: d.ready, timeout_s=settle_timeout_s)
+        if not d.ready:
+            self.release(timeout_s)
+            raise HandError(f"adaptive grasp not ready within {settle_timeout_s:g} s (phase {pol.phase})")
+        stop = threading.Event()
+
+        def hold():
+            while not stop.wait(0.02):
+                obs = self._observe()
+                if not obs:
+                    continue
+                with lock:
+                    dd = pol.step(time.monotonic(), obs)
+                if dd.targets:
+                    try:
+                        command(dd.targets, dd.mode)
+                    except HandError:
+                        return
+
+        th = threading.Thread(target=hold, name="adaptive-grasp", daemon=True)
+        self._adaptive = (stop, th)
+        th.start()
+        return pol
+
+    def _stop_adaptive(self) -> None:
+        a = getattr(self, "_adaptive", None)
+        if a is not None:
+            a[0].set()
+            if a[1] is not threading.current_thread():
+                a[1].join(2.0)
+            self._adaptive = None
+
     def release(self, timeout_s: float = 1.0) -> dict[int, Verdict]:
-        """Every finger idle: vented, duty 0."""
+        """Every finger idle: vented, duty 0 (stops an adaptive grasp's slip reactions first)."""
+        self._stop_adaptive()
         return self.commands({i: ("idle", {}) for i in FINGERS}, timeout_s)
 
     def put_command(self, finger: int, cmd: FingerCmd) -> None:
@@ -348,6 +418,7 @@ class Hand:
     def close(self) -> None:
         if self._closed:
             return
+        self._stop_adaptive()
         self._closed = True
         for s in self._subs:
             try:

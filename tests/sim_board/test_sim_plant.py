@@ -279,3 +279,49 @@ def test_realistic_is_deterministic():
             out.append(h.sensor_adc())
         return out
     assert trace(3) == trace(3) and trace(3) != trace(4)
+
+
+# ------------------------------------------------------------------ the object's load on the fingers (issue 19)
+
+
+def _held_cup(scene, duty=(40.0, 40.0, 40.0), seed=3):
+    h = hand(scene, seed=seed, obj="paper-cup", trial_seed=5)
+    run(h, list(duty), 3.0)
+    assert all(f.in_contact for f in h.fingers)
+    return h
+
+
+def _lift_trace(h, seconds=3.0):
+    """(true F3, FSR counts of finger 3, hand acceleration) every 10 ms through lift and shake."""
+    h.action("lift-shake", 0.3, 2.0, seed=4)
+    f3, fsr, acc = [], [], []
+    for k in range(int(seconds * 1000)):
+        h.step()
+        if k % 10 == 0:
+            f3.append(h.f3.force)
+            fsr.append(h.sensor_adc()[1][2])
+            acc.append(h._arm_accel() if h.lifted else 0.0)
+    return np.array(f3), np.array(fsr), np.array(acc)
+
+
+def test_the_objects_load_opens_the_fingers_and_the_strip_sees_it():
+    """At a constant duty the pull of the cup's load m (g + a) on the pads lowers the contact force (and what
+    the FSR reads) when the hand accelerates upwards; without the finger load the force does not move."""
+    from dataclasses import replace
+
+    off = replace(REAL, arm=replace(REAL.arm, finger_load=False))
+    h_on, h_off = _held_cup(REAL), _held_cup(off)
+    before = h_on.f3.force
+    assert before == pytest.approx(h_off.f3.force, rel=1e-9)  # on the table the two are the same hand
+    f_on, fsr_on, acc = _lift_trace(h_on)
+    f_off, _, _ = _lift_trace(h_off)
+    assert not h_on.dropped and not h_off.dropped
+    shake = acc > 0.5 * acc.max()  # the upward peak of the shake
+    # the load on finger 3: its share of m (g + a) times the lever L reach(theta) / contact arm (~0.9)
+    m = REAL.objects["paper-cup"].mass_kg
+    expect = m * (REAL.arm.g_m_s2 + acc[shake]) / 2.0 * 0.9  # finger 3 carries about half the normal force
+    drop = f_off[shake] - f_on[shake]
+    assert np.all(drop > 0.3 * expect) and np.all(drop < 2.0 * expect), (drop, expect)
+    assert np.ptp(f_off[shake]) < 0.02  # no load term: the shake does not reach the normal force
+    i = int(np.argmax(acc))
+    assert fsr_on[i] < fsr_on[0] - 2  # counts: the strip reads the drop

@@ -125,7 +125,9 @@ def full_plan(args) -> list[tuple[str, dict]]:
         ("step-response", {"reps": getattr(args, "reps", None)}),
         ("contact-switch", {}),
         ("safe-grasp", {"objects": getattr(args, "objects", None), "forces": getattr(args, "forces", None),
-                        "trials": getattr(args, "trials", None)}),
+                        "trials": getattr(args, "trials", None),
+                        # beyond the paper: the adaptive grasp on the same cups (docs/decisions/0024)
+                        "policy": getattr(args, "policy", None) or "both"}),
         ("hardness", {}),
     ]
 
@@ -493,6 +495,20 @@ def rows_hardness(m: dict) -> list[tuple]:
                    "Different: at least one classification is wrong."))]
 
 
+def beyond_the_paper_md(sg: dict) -> list[str]:
+    """REPRODUCTION.md "Beyond the paper": the adaptive grasp against the fixed set-points (safe-grasp metrics)."""
+    if not sg.get("adaptive"):
+        return []
+    L = ["", "## Beyond the paper", "", "### Adaptive grasp", "",
+         "One command for every object (`safe-grasp --policy adaptive`, docs/decisions/0024-adaptive-grasp.md): "
+         "touch, stiffness from bend against force, start at half the stiffness-derived limit, raise on slip. "
+         "Same cups (trial seeds) and outcome rules as the fixed set-points; brackets: 95 % Wilson intervals.", "",
+         T.adaptive_markdown(sg["adaptive"])]
+    if sg.get("adaptive_versus"):
+        L += ["", T.adaptive_versus_markdown(sg["adaptive_versus"])]
+    return L
+
+
 def write_reproduction(root: Path, done: dict, wall_s: float, label: str = "all") -> Path:
     get = lambda n: (done.get(n) or {}).get("metrics") or {}  # noqa: E731
     rows = (rows_calibration(get("calibration")) + rows_estimation(get("estimation-accuracy")) +
@@ -520,6 +536,7 @@ def write_reproduction(root: Path, done: dict, wall_s: float, label: str = "all"
               "", "## Table I (paper)", "", T.paper_table_markdown()]
         if sg.get("comparison_text"):
             L += ["", sg["comparison_text"]]
+    L += beyond_the_paper_md(sg)
     L += ["", "## Runs", "", "| experiment | result | wall time | folder |", "|---|---|---|---|"]
     total = 0.0
     for name in ORDER:

@@ -27,6 +27,8 @@ the rest are optional attributes, defaults in brackets):
   baseline_ref_n [2.0]: the set-point whose duty the fixed baseline copies
   kp / ki [None]: gain override on top of --gains (tests: an overshooting controller)
   shake_s [1.0 * duration_scale, >= 0.5]: shake duration of the lift-shake
+  policy [fixed]: fixed (the set-points and baselines above) | adaptive (softhand.policy: one grasp for
+    every object, `trials` per object, metrics.adaptive) | both (fixed, then adaptive, in one run)
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ SHAKE_S = 1.0
 #: out of reach (e.g. 4 N on a cup that has yielded); the grasp is lifted as it is ("target not reached")
 SATURATED_S = 1.0
 PHASES: list[dict] = []  # wall time of each trial's phases (this process), for metrics.phase_mean_s
+POLICIES = ("fixed", "adaptive", "both")
+POLICY_INDENT_TEXT = "1 mm (PolicyParams.indent_mm)"
 
 
 # ------------------------------------------------------------------ options
@@ -84,6 +88,9 @@ def options(args, cfg=None) -> dict:
         "preshape_pct": float(getattr(args, "preshape_pct", None) if getattr(args, "preshape_pct", None)
                               is not None else PRESHAPE_PCT),
     }
+    o["policy"] = getattr(args, "policy", None) or "fixed"
+    if o["policy"] not in POLICIES:
+        raise ValueError(f"policy {o['policy']!r}: expected one of {', '.join(POLICIES)}")
     o["baseline_trials"] = int(getattr(args, "baseline_trials", None) or o["trials"])
     o["matched_trials"] = int(getattr(args, "matched_trials", None) or max(1, o["trials"] // 5))
     if o["baseline"] not in ("none", "matched", "fixed", "both"):
@@ -184,19 +191,105 @@ def grasp_duty(sup, duties: list[float], o: dict) -> dict:
             "force_n": [float(s.force_contact_n) if s is not None else float("nan") for s in states], "faults": []}
 
 
-def lift_and_judge(sup, o: dict, seed: int) -> dict:
-    """Lift 30 cm, shake, and read what happened (sim truth; the operator on a real hand)."""
+class _PolicyDriver:
+    """softhand.policy.AdaptiveGrasp on the supervisor: observe the fingers, command on change."""
+
+    def __init__(self, sup, o: dict):
+        from softhand.policy import AdaptiveGrasp
+
+        self.sup, self.o = sup, o
+        self.policy = AdaptiveGrasp(adaptive_params(sup, o))
+        self.last = None
+
+    def observe(self):
+        from softhand.policy import FingerObs
+
+        out = {}
+        for i in FINGERS:
+            s, c = self.sup.state(i), self.sup.control(i)
+            if s is None or c is None:
+                return None
+            out[i] = FingerObs(s.force_contact_n, s.bend_deg, s.contact, c.mode, s.slip_events)
+        return out
+
+    def command(self, targets, mode):
+        for i, f in targets.items():
+            self.sup.command(i, mode, target_n=f, kp=self.o["kp"], ki=self.o["ki"])
+
+    def tick(self) -> None:
+        obs = self.observe()
+        if obs:
+            d = self.policy.step(time.monotonic(), obs)
+            if d.targets:
+                self.command(d.targets, d.mode)
+            self.last = d
+
+
+def adaptive_params(sup, o: dict):
+    """PolicyParams from the hand config and this run's calibration (residual std per finger)."""
+    from softhand.policy import PolicyParams
+
+    res = {}
+    for i in FINGERS:
+        try:
+            from softhand.fitting import load_model
+
+            res[i] = float(load_model(sup.cfg.calibration_path(i), i).residual_std_n)
+        except Exception:  # no model file: PolicyParams' default residual
+            pass
+    return PolicyParams.from_config(sup.cfg, res)
+
+
+def grasp_adaptive(sup, o: dict):
+    """The adaptive policy's touch and set phases (softhand.policy); returns (grasp dict, driver)."""
+    from softhand.policy import run_adaptive
+
+    drv = _PolicyDriver(sup, o)
+    if o["preshape_pct"] > 0:
+        for i in FINGERS:
+            sup.command(i, "duty", duty_pct=o["preshape_pct"])
+        sup.sleep(0.06)
+    t0 = time.monotonic()
+
+    def sleep(s):
+        sup.check()
+        sup.sleep(s)
+
+    def until(d):
+        cs = [sup.control(i) for i in FINGERS]
+        if any(c is not None and c.fault for c in cs):
+            return True  # a safety vent: lift as it is, or the caller redoes the trial
+        return d.ready
+
+    d = run_adaptive(drv.policy, drv.observe, drv.command, until=until, sleep=sleep,
+                     timeout_s=2.0 * drv.policy.params.phase_timeout_s + 2.0)
+    drv.last = d
+    reached = d.ready and drv.policy.log[-1][2] == "on target"
+    cs = [sup.control(i) for i in FINGERS]
+    states = [sup.state(i) for i in FINGERS]
+    g = {"reached": reached, "settle_s": time.monotonic() - t0 if reached else float("nan"),
+         "duty_pct": [float(c.duty_pct) if c is not None else float("nan") for c in cs],
+         "force_n": [float(s.force_contact_n) if s is not None else float("nan") for s in states],
+         "faults": [c.fault for c in cs if c is not None and c.fault]}
+    return g, drv
+
+
+def lift_and_judge(sup, o: dict, seed: int, tick=None) -> dict:
+    """Lift 30 cm, shake, and read what happened (sim truth; the operator on a real hand).
+
+    `tick` (the adaptive policy's hold step) is called on every poll while the arm moves."""
     if not sup.is_sim:
         sup.prompt("Lift the hand 30 cm and shake it randomly, then answer.")
         ans = (sup.prompt("Outcome: d = dropped, f = deformed, b = broken (several allowed), "
                           "Enter = held intact: ") or "").lower()
         return {"dropped": "d" in ans, "deformed": "f" in ans, "broken": "b" in ans, "lifted": True,
                 "max_squeeze_n": float("nan"), "slip_mm": float("nan"), "true_force_n": [float("nan")] * 3}
+    tk = tick or (lambda: None)
     sup.action("lift-shake", height_m=0.3, shake_s=o["shake_s"], seed=int(seed % (2**62)))
-    started = sup.wait_for(lambda: (t := sup.truth()) is not None and (t.shaking or t.dropped), 3.0)
+    started = sup.wait_for(lambda: (tk(), (t := sup.truth()) is not None and (t.shaking or t.dropped))[1], 3.0)
     if started:
-        sup.wait_for(lambda: (t := sup.truth()) is not None and not t.shaking, o["shake_s"] + 5.0)
-    sup.sleep(0.1)
+        sup.wait_for(lambda: (tk(), (t := sup.truth()) is not None and not t.shaking)[1], o["shake_s"] + 5.0)
+    sup.wait_for(lambda: (tk(), False)[1], 0.1)
     t = sup.truth()
     out = {"dropped": bool(t.dropped), "deformed": bool(t.deformed), "broken": bool(t.broken),
            "lifted": bool(t.lifted), "max_squeeze_n": float(t.max_squeeze_n), "slip_mm": float(t.slip_mm),
@@ -236,6 +329,7 @@ def vented_fingers(sup, active_mode: str) -> list[int]:
 
 
 ABORTED: list[dict] = []  # trials redone because a controller vented on its own (metrics.aborted_trials)
+POLICY_LOG: list[dict] = []  # the adaptive policy's summary per trial (metrics.adaptive_trials)
 MAX_ATTEMPTS = 3
 
 
@@ -267,17 +361,23 @@ def _attempt(sup, obj, target_n, k, controller, o, duties):
     t0 = time.monotonic()
     sup.place(obj, trial_seed=ts)
     t1 = time.monotonic()
-    mode = "force" if controller == "force" else "duty"
+    mode = "force" if controller in ("force", "adaptive") else "duty"
+    pol = None
     if controller == "force":
         g = grasp_force(sup, target_n, o)
+    elif controller == "adaptive":
+        g, pol = grasp_adaptive(sup, o)
     else:
         g = grasp_duty(sup, duties, o)
     vented = vented_fingers(sup, mode)
     t2 = time.monotonic()
     j = None
     if not vented:
-        j = lift_and_judge(sup, o, ts)
+        j = lift_and_judge(sup, o, ts, tick=pol.tick if pol is not None else None)
         vented = vented_fingers(sup, mode)
+    if pol is not None:
+        target_n = pol.policy.force_n
+        POLICY_LOG.append({"object": obj, "trial": k, "trial_seed": ts, **pol.policy.summary()})
     t3 = time.monotonic()
     release(sup, o)
     t4 = time.monotonic()
@@ -286,7 +386,7 @@ def _attempt(sup, obj, target_n, k, controller, o, duties):
              "slip_mm": float("nan"), "true_force_n": [float("nan")] * 3}
     PHASES.append({"place": t1 - t0, "grasp": t2 - t1, "lift_shake": t3 - t2, "release": t4 - t3})
     note = "; ".join(filter(None, [j.get("note", ""), *g.get("faults", [])]))
-    if controller == "force" and not g["reached"]:
+    if controller in ("force", "adaptive") and not g["reached"]:
         note = "; ".join(filter(None, ["target not reached before the lift", note]))
     tr = T.Trial(obj, float(target_n), k, ts, controller=controller, reached=g["reached"], settle_s=g["settle_s"],
                  dropped=j["dropped"], deformed=j["deformed"], broken=j["broken"], lifted=j["lifted"],
@@ -324,6 +424,11 @@ def summarize(trials: list[T.Trial], o: dict, fixed_duty=None, fixed_desc: str =
                   "eggshell": "never broke, not even at 4 N"},
     }
     m["aborted_trials"] = list(ABORTED)
+    if any(t.controller == "adaptive" for t in trials):
+        m["adaptive"] = T.adaptive_rows(trials, objs)
+        m["adaptive_trials"] = list({(p["object"], p["trial"]): p for p in POLICY_LOG}.values())
+        if rows:
+            m["adaptive_versus"] = T.adaptive_versus(m["adaptive"], rows)
     if PHASES:
         m["phase_mean_s"] = {k: round(float(np.mean([p[k] for p in PHASES])), 3) for k in PHASES[0]}
         m["trial_mean_s"] = round(float(np.mean([sum(p.values()) for p in PHASES])), 3)
@@ -338,6 +443,9 @@ def summarize(trials: list[T.Trial], o: dict, fixed_duty=None, fixed_desc: str =
 def report_md(m: dict, o: dict) -> str:
     rows, best = m["table"], m["best"]
     objs = o["objects"]
+    if not rows:  # --policy adaptive: no fixed set-points in this run
+        return "\n".join(["# Safe grasping: the adaptive policy", "", *_adaptive_md(m),
+                           "Files: `trials.csv` (one row per grasp), `results.json`, `recording.rrd`.", ""])
     L = ["# Safe grasping (paper Table I)", "",
          f"{o['trials']} grasps per object and set-point; finger 3 at the set-point, fingers 1 and 2 at half of it "
          f"each (approach, then PI with kp={o['kp']}, ki={o['ki']}); lift 30 cm and shake {o['shake_s']:.1f} s. "
@@ -370,9 +478,24 @@ def report_md(m: dict, o: dict) -> str:
                                   {float(k): v for k, v in m["mean_final_duty_pct"].items()},
                                   m["baseline_fixed_duty_pct"] or [], objs), "",
               "**Comparison:** " + m.get("comparison_text", ""), ""]
+    L += _adaptive_md(m)
     L += ["Files: `trials.csv` (one row per grasp), `safe_grasp.png` (bars per object), `results.json`, "
           "`recording.rrd`.", ""]
     return "\n".join(L)
+
+
+def _adaptive_md(m: dict) -> list[str]:
+    if not m.get("adaptive"):
+        return []
+    L = ["## Adaptive grasp (softhand.policy, one command for every object)", "",
+         f"{m['adaptive'][0]['trials']} grasps per object. Touch at the floor force, the object's stiffness from "
+         "bend against force since the first contact, start at half the force that would indent it by "
+         f"{POLICY_INDENT_TEXT}, raise on each slip event (bounded by that force and the hand's limit). "
+         "Same trial seeds (the same cups) and outcome rules as the fixed set-points. Brackets: 95 % Wilson "
+         "interval.", "", T.adaptive_markdown(m["adaptive"]), ""]
+    if m.get("adaptive_versus"):
+        L += [T.adaptive_versus_markdown(m["adaptive_versus"]), ""]
+    return L
 
 
 def plot(results, m: dict, o: dict) -> None:
@@ -416,18 +539,23 @@ def run(sup, results, args) -> None:
     o = options(args, sup.cfg)
     PHASES.clear()
     ABORTED.clear()
-    n_force = len(o["objects"]) * len(o["forces"]) * o["trials"]
-    n_match = len(o["objects"]) * len(o["forces"]) * o["matched_trials"] if o["baseline"] in ("matched", "both") else 0
-    n_fixed = len(o["objects"]) * o["baseline_trials"] if o["baseline"] in ("fixed", "both") else 0
+    POLICY_LOG.clear()
+    fixed_sp = o["policy"] in ("fixed", "both")
+    adaptive = o["policy"] in ("adaptive", "both")
+    n_force = len(o["objects"]) * len(o["forces"]) * o["trials"] if fixed_sp else 0
+    n_match = len(o["objects"]) * len(o["forces"]) * o["matched_trials"] \
+        if fixed_sp and o["baseline"] in ("matched", "both") else 0
+    n_fixed = len(o["objects"]) * o["baseline_trials"] if fixed_sp and o["baseline"] in ("fixed", "both") else 0
+    n_adapt = len(o["objects"]) * o["trials"] if adaptive else 0
     from ..framework import Progress
     from .calibration import ensure_calibrated
 
     results.metrics["calibration"] = ensure_calibrated(sup, results, list(FINGERS))
-    prog = Progress(n_force + n_match + n_fixed, "safe-grasp", stop=sup.stop)
+    prog = Progress(n_force + n_match + n_fixed + n_adapt, "safe-grasp", stop=sup.stop)
     trials: list[T.Trial] = []
     t_start = time.monotonic()
     fixed_duty, fixed_desc = None, ""
-    for ob in o["objects"]:
+    for ob in o["objects"] if fixed_sp else []:
         for f in o["forces"]:
             for k in range(o["trials"]):
                 sup.check()
@@ -437,7 +565,7 @@ def run(sup, results, args) -> None:
             publish(results, trials, o)
             write_trials(results, trials)
     duties = T.mean_duties(trials)
-    if o["baseline"] in ("matched", "both"):
+    if fixed_sp and o["baseline"] in ("matched", "both"):
         for ob in o["objects"]:
             for f in o["forces"]:
                 if f not in duties:
@@ -449,7 +577,7 @@ def run(sup, results, args) -> None:
                     prog.step(f"duty {'/'.join(f'{d:.0f}' for d in duties[f])} % {ob} #{k + 1}: " + _outcome_word(tr))
             publish(results, trials, o)
             write_trials(results, trials)
-    if o["baseline"] in ("fixed", "both") and (duties or o["baseline_duty"] is not None):
+    if fixed_sp and o["baseline"] in ("fixed", "both") and (duties or o["baseline_duty"] is not None):
         fixed_duty, fixed_desc = T.fixed_duty_choice(duties, o["baseline_ref_n"], o["baseline_duty"])
         key = o["baseline_ref_n"] if o["baseline_duty"] is None else 0.0  # one row per object
         for ob in o["objects"]:
@@ -458,12 +586,21 @@ def run(sup, results, args) -> None:
                 tr = one_trial(sup, ob, key, k, "duty-fixed", o, fixed_duty)
                 trials.append(tr)
                 prog.step(f"fixed duty {ob} #{k + 1}: " + _outcome_word(tr))
+    for ob in o["objects"] if adaptive else []:
+        for k in range(o["trials"]):
+            sup.check()
+            tr = one_trial(sup, ob, float("nan"), k, "adaptive", o)
+            trials.append(tr)
+            prog.step(f"adaptive {ob} #{k + 1}: final {tr.target_n:.2f} N, " + _outcome_word(tr))
+        publish(results, trials, o, fixed_duty, fixed_desc)
+        write_trials(results, trials)
     m = publish(results, trials, o, fixed_duty, fixed_desc)
     m["wall_s"] = round(time.monotonic() - t_start, 1)
     results.metrics["wall_s"] = m["wall_s"]
     write_trials(results, trials)
     results.report(report_md(m, o))
-    plot(results, m, o)
+    if m["table"]:
+        plot(results, m, o)
 
 
 def write_trials(results, trials) -> None:

@@ -1,0 +1,280 @@
+"""The adaptive grasp (docs/decisions/0024-adaptive-grasp.md): find the force for an unknown object.
+
+A pure state machine (no bus, no clock of its own), driven by `step(t_s, obs)` with the latest
+state of each finger; it answers with new set-points when they change. The safe-grasp
+experiment (`--policy adaptive`), `softhand grasp --adaptive` and `Hand.grasp(adaptive=True)`
+all run this one class (`run_adaptive` is the loop they share).
+
+Phases:
+  touch   approach (slow ramp, then PI) to the floor force; from the first contact on, every
+          finger's bend is fitted against its force (softhand.slip.StiffnessProbe: the paper's
+          hardness method, made online);
+  set     the stiffness gives the force limit (the force that would indent the object by
+          `indent_mm` past the touch) and the starting force, half of that limit, never below the
+          floor; PI to it;
+  hold    ready to lift: every new slip event (finger state `slip_events`) raises the force by one
+          step, bounded by the limit; otherwise the force stays: the lowest that has not slipped.
+Finger 3 (the opposable finger) gets the force F, fingers 1 and 2 F / 2 each (the paper's split).
+
+Every number comes from the hand config, the calibration or physics (PolicyParams), none from
+the paper's Table I; `bounds()` never exceeds `limits.max_target_n`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+
+from .slip import Stiffness, StiffnessProbe
+
+FINGERS = (1, 2, 3)
+SHARE = {1: 0.5, 2: 0.5, 3: 1.0}  # finger i's set-point per N of finger 3's (the paper's split)
+
+
+def deflection_slope_mm_per_deg(bend_deg: float, length_mm: float) -> float:
+    """d(contact-point deflection)/d(bend) of a constant-curvature finger, mm per degree (floored)."""
+    t = math.radians(max(bend_deg, 0.0))
+    if t < 1e-4:
+        s = 0.5
+    else:
+        s = (t * math.sin(t) - (1.0 - math.cos(t))) / (t * t)
+    return length_mm * max(s, 0.05) * math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class PolicyParams:
+    """What the policy may do; sources beside each value."""
+
+    #: lowest force of finger 3 (N): fingers 1 and 2 at half of it must stay in contact whatever the estimate's
+    #: error, i.e. F/2 >= contact_on_n + 3 x the calibration's residual standard deviation (from_config)
+    floor_n: float = 0.5
+    #: the hand's limit (limits.max_target_n); the policy never asks for more
+    cap_n: float = 5.0
+    #: contact flag threshold (estimator.contact_on_n): the force at the touch
+    touch_n: float = 0.15
+    #: allowed indentation past the touch (mm). A thin-walled cup (walls 0.2-0.5 mm, [datasheet] disposable
+    #: cups) leaves its elastic range at a deflection of a few wall thicknesses (thin-shell dimpling, Pogorelov):
+    #: 1 mm. The limit is the force the measured stiffness gives at this indentation
+    indent_mm: float = 1.0
+    #: finger length for the bend -> indentation geometry ([guess] RBO Hand 2 size; hardness.FINGER_LENGTH_MM)
+    finger_length_mm: float = 90.0
+    #: a slip raises the force by max(step_min_n, step_frac x force): the smallest change the estimate resolves
+    #: (2 x the calibration's residual) or 15 % (a coarser step wastes margin against crushing)
+    step_min_n: float = 0.1
+    step_frac: float = 0.15
+    #: after a raise, the next one waits this long: the force loop's t63 ~0.5 s (docs/control.md) on the
+    #: realistic plant; one slip episode must not ratchet the force up several steps
+    raise_cooldown_s: float = 0.5
+    #: on target within max(0.08 N, 12 %) for hold_s (as the safe-grasp experiment) ends a phase
+    hold_s: float = 0.3
+    #: a phase that has not settled after this long goes on (a target out of reach); 0 = wait forever
+    phase_timeout_s: float = 6.0
+
+    @classmethod
+    def from_config(cls, cfg, residual_std_n: Mapping[int, float] | None = None, **over) -> PolicyParams:
+        """From the hand config (limits, contact threshold) and the calibration's residuals (per finger)."""
+        touch = float(cfg.estimator.contact_on_n)
+        res = max((float(v) for v in (residual_std_n or {}).values() if v is not None and math.isfinite(v)),
+                  default=0.05)
+        floor = 2.0 * (touch + 3.0 * res)  # fingers 1 and 2 get half of finger 3's force
+        kw = {"floor_n": min(floor, float(cfg.limits.max_target_n)), "cap_n": float(cfg.limits.max_target_n),
+              "touch_n": touch, "step_min_n": max(0.05, 2.0 * res)}
+        kw.update(over)
+        return cls(**kw)
+
+
+@dataclass
+class FingerObs:
+    """What the policy reads of one finger (FingerState + FingerControl)."""
+
+    force_n: float
+    bend_deg: float
+    contact: bool
+    mode: str = ""  # the controller's mode: approach | force | ...
+    slip_events: int = 0
+
+
+@dataclass
+class Decision:
+    phase: str
+    targets: dict[int, float] | None = None  # new set-points to command (None: no change)
+    mode: str = "force"  # how to command them: approach (first) or force
+    ready: bool = False  # lift now
+    event: str = ""
+
+
+def tolerance_n(target_n: float) -> float:
+    return max(0.08, 0.12 * target_n)
+
+
+@dataclass
+class AdaptiveGrasp:
+    """The state machine (module docstring). `start(t)` then `step(t, obs)` per control tick."""
+
+    params: PolicyParams = field(default_factory=PolicyParams)
+    phase: str = "idle"
+    force_n: float = 0.0  # finger 3's current set-point
+    limit_n: float = math.nan
+    start_n: float = math.nan
+    stiffness: dict = field(default_factory=dict)  # finger -> Stiffness.to_dict()
+    raises: list = field(default_factory=list)  # (t_s, from_n, to_n, fingers)
+    log: list = field(default_factory=list)  # (t_s, phase, event)
+
+    def __post_init__(self):
+        self._probes: dict[int, StiffnessProbe] = {}
+        self._t_phase = 0.0
+        self._ok_since: float | None = None
+        self._slip0: dict[int, int] = {}
+        self._t_raise = -math.inf
+        self._bend_touch: dict[int, float] = {}
+
+    # ------------------------------------------------------------ helpers
+    def targets(self, force_n: float) -> dict[int, float]:
+        return {i: force_n * SHARE[i] for i in FINGERS}
+
+    def _enter(self, t_s: float, phase: str, event: str = "") -> None:
+        self.phase = phase
+        self._t_phase = t_s
+        self._ok_since = None
+        self.log.append((round(t_s, 3), phase, event))
+
+    def _settled(self, t_s: float, obs: Mapping[int, FingerObs]) -> bool:
+        tg = self.targets(self.force_n)
+        good = all(i in obs and obs[i].mode == "force" and abs(obs[i].force_n - tg[i]) <= tolerance_n(tg[i])
+                   for i in FINGERS)
+        if not good:
+            self._ok_since = None
+            return False
+        if self._ok_since is None:
+            self._ok_since = t_s
+        return t_s - self._ok_since >= self.params.hold_s
+
+    def _timed_out(self, t_s: float) -> bool:
+        to = self.params.phase_timeout_s
+        return to > 0 and t_s - self._t_phase >= to
+
+    # ------------------------------------------------------------ the machine
+    def start(self, t_s: float) -> Decision:
+        p = self.params
+        self.force_n = min(p.floor_n, p.cap_n)
+        self._probes = {i: StiffnessProbe(p.touch_n * SHARE[i] if i != 3 else p.touch_n) for i in FINGERS}
+        self._enter(t_s, "touch", f"approach to {self.force_n:.3f} N")
+        return Decision("touch", self.targets(self.force_n), "approach", event=self.log[-1][2])
+
+    def step(self, t_s: float, obs: Mapping[int, FingerObs]) -> Decision:
+        if self.phase == "touch":
+            for i, o in obs.items():
+                if i in self._probes:
+                    self._probes[i].update(o.force_n, o.bend_deg, o.contact)
+            if self._settled(t_s, obs) or self._timed_out(t_s):
+                return self._choose(t_s, obs, timed_out=not self._settled(t_s, obs))
+            return Decision("touch")
+        if self.phase == "set":
+            if self._settled(t_s, obs) or self._timed_out(t_s):
+                self._slip0 = {i: o.slip_events for i, o in obs.items()}
+                ev = "on target" if self._ok_since is not None else "not settled: ready as it is"
+                self._enter(t_s, "hold", ev)
+                return Decision("hold", ready=True, event=ev)
+            return Decision("set")
+        if self.phase == "hold":
+            return self._hold(t_s, obs)
+        return Decision(self.phase)
+
+    def _choose(self, t_s: float, obs: Mapping[int, FingerObs], timed_out: bool) -> Decision:
+        p = self.params
+        fits: dict[int, Stiffness | None] = {i: pr.result() for i, pr in self._probes.items()}
+        self.stiffness = {i: (f.to_dict() if f is not None else None) for i, f in fits.items()}
+        self.limit_n = self.limit_from(fits)
+        self.start_n = min(max(0.5 * self.limit_n, p.floor_n), self.limit_n, p.cap_n)
+        ev = (f"stiffness(low) {', '.join(_fmt_k(f) for f in fits.values())} N/deg -> limit {self.limit_n:.3f} N, "
+              f"start {self.start_n:.3f} N" + (" (touch not settled)" if timed_out else ""))
+        self.force_n = self.start_n
+        self._enter(t_s, "set", ev)
+        return Decision("set", self.targets(self.force_n), "force", event=ev)
+
+    def limit_from(self, fits: Mapping[int, Stiffness | None]) -> float:
+        """Finger 3's force at which some finger would indent the object by indent_mm past the touch.
+
+        Per finger: limit_i = (touch_i + k_low_i x indent_deg_i) / share_i, with k_low the conservative
+        stiffness (N/deg) and indent_deg = indent_mm / (mm of indentation per degree at the touch bend).
+        No fit (too few samples): the floor (nothing is known, so nothing more is risked).
+        """
+        p = self.params
+        lim = p.cap_n
+        for i in FINGERS:
+            f = fits.get(i)
+            if f is None:
+                return min(p.floor_n, p.cap_n)
+            k = f.stiffness_low_n_per_deg
+            if not math.isfinite(k):
+                continue
+            mmpd = deflection_slope_mm_per_deg(f.bend_at_contact_deg, p.finger_length_mm)
+            touch_i = p.touch_n * SHARE[i] if i != 3 else p.touch_n
+            lim = min(lim, (touch_i + k * p.indent_mm / mmpd) / SHARE[i])
+        return max(min(lim, p.cap_n), min(p.floor_n, p.cap_n))
+
+    def step_n(self) -> float:
+        p = self.params
+        return max(p.step_min_n, p.step_frac * self.force_n)
+
+    def _hold(self, t_s: float, obs: Mapping[int, FingerObs]) -> Decision:
+        p = self.params
+        slipped = [i for i, o in obs.items() if o.slip_events > self._slip0.get(i, o.slip_events)]
+        for i, o in obs.items():
+            self._slip0[i] = max(self._slip0.get(i, 0), o.slip_events)
+        if not slipped or t_s - self._t_raise < p.raise_cooldown_s:
+            return Decision("hold", ready=True)
+        new = min(self.force_n + self.step_n(), self.limit_n, p.cap_n)
+        if new <= self.force_n + 1e-9:
+            ev = f"slip on fingers {slipped}: at the limit {self.limit_n:.3f} N"
+            self.log.append((round(t_s, 3), "hold", ev))
+            return Decision("hold", ready=True, event=ev)
+        self.raises.append((round(t_s, 3), round(self.force_n, 4), round(new, 4), slipped))
+        ev = f"slip on fingers {slipped}: {self.force_n:.3f} -> {new:.3f} N"
+        self.force_n = new
+        self._t_raise = t_s
+        self.log.append((round(t_s, 3), "hold", ev))
+        return Decision("hold", self.targets(new), "force", ready=True, event=ev)
+
+    def summary(self) -> dict:
+        return {"phase": self.phase, "final_force_n": round(self.force_n, 4), "start_n": _r(self.start_n),
+                "limit_n": _r(self.limit_n), "raises": len(self.raises), "raise_log": list(self.raises),
+                "stiffness": self.stiffness, "params": asdict(self.params), "log": list(self.log)}
+
+
+def _r(x: float):
+    return None if not math.isfinite(x) else round(float(x), 4)
+
+
+def _fmt_k(f: Stiffness | None) -> str:
+    if f is None:
+        return "?"
+    k = f.stiffness_low_n_per_deg
+    return "inf" if not math.isfinite(k) else f"{k:.2f}"
+
+
+# ---------------------------------------------------------------- the shared loop
+
+
+def run_adaptive(policy: AdaptiveGrasp, observe: Callable[[], Mapping[int, FingerObs] | None],
+                 command: Callable[[dict[int, float], str], None], *, until: Callable[[Decision], bool],
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
+                 period_s: float = 0.02, timeout_s: float = 30.0) -> Decision:
+    """Drive `policy` until `until(decision)` is true (or timeout_s): observe, step, command on change."""
+    t0 = clock()
+    d = policy.start(t0)
+    command(d.targets, d.mode)
+    while True:
+        t = clock()
+        obs = observe()
+        if obs:
+            d = policy.step(t, obs)
+            if d.targets:
+                command(d.targets, d.mode)
+            if until(d):
+                return d
+        if t - t0 >= timeout_s:
+            return d
+        sleep(period_s)

@@ -1,0 +1,116 @@
+"""softhand.slip: incipient-slip flag and online stiffness, on a fake clock (pure functions)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from softhand.slip import SlipDetector, SlipParams, StiffnessProbe, fit_compliance
+
+DT = 1.0 / 60.0
+
+
+def feed(det, forces, bends=None, pressures=None, contact=True, t0=0.0):
+    out = []
+    for k, f in enumerate(forces):
+        b = 40.0 if bends is None else bends[k]
+        p = 50.0 if pressures is None else pressures[k]
+        out.append(det.update(t0 + k * DT, f, b, p, contact))
+    return out
+
+
+def test_steady_grasp_with_noise_is_not_slip():
+    rng = np.random.default_rng(1)
+    det = SlipDetector()
+    # 0.5 N held, 0.01 N of estimate noise, the line pressure rippling +-4 kPa at 30 Hz (aliased at 60 Hz)
+    f = 0.5 + 0.01 * rng.standard_normal(600)
+    p = 50.0 + 4.0 * np.cos(np.pi * np.arange(600))
+    b = 40.0 + 1.0 * rng.standard_normal(600)
+    out = feed(det, f, b, p)
+    assert not any(o.slip for o in out) and det.events == 0
+    assert max(abs(o.rate_n_s) for o in out[10:]) < 0.5
+
+
+def test_fast_force_drop_at_steady_pressure_is_one_slip_event_held_then_cleared():
+    det = SlipDetector()
+    f = [0.5] * 60 + list(np.linspace(0.5, 0.35, 6)) + [0.35] * 60
+    out = feed(det, f)
+    hits = [k for k, o in enumerate(out) if o.slip]
+    assert hits, "a 0.15 N drop within 0.1 s at a steady drive is incipient slip"
+    assert 60 <= hits[0] <= 66
+    assert det.events == 1  # one episode, however many frames flag it
+    assert out[hits[0]].rate_n_s > 0.5  # N/s, falling
+    # held for hold_s after the last detection, then cleared
+    last = hits[-1]
+    assert (last - hits[0]) * DT < 0.1 + SlipParams().hold_s + 2 * DT
+    assert not out[-1].slip
+
+
+def test_force_drop_with_falling_pressure_is_the_controller_not_slip():
+    det = SlipDetector()
+    f = [0.5] * 60 + list(np.linspace(0.5, 0.35, 6)) + [0.35] * 30
+    p = [50.0] * 60 + list(np.linspace(50.0, 40.0, 6)) + [40.0] * 30
+    out = feed(det, f, pressures=p)
+    assert not any(o.slip for o in out)
+
+
+def test_slow_drift_is_not_slip():
+    det = SlipDetector()
+    f = list(np.linspace(0.6, 0.45, 300))  # 0.15 N over 5 s: creep, hysteresis
+    assert not any(o.slip for o in feed(det, f))
+
+
+def test_bend_change_at_steady_pressure_is_slip():
+    det = SlipDetector()
+    b = [40.0] * 30 + list(np.linspace(40.0, 45.0, 5)) + [45.0] * 30
+    out = feed(det, [0.5] * len(b), bends=b)
+    assert any(o.slip for o in out) and det.events == 1
+
+
+def test_no_contact_no_slip_and_bad_input_is_harmless():
+    det = SlipDetector()
+    f = [0.5] * 30 + [0.0] * 30
+    assert not any(o.slip for o in feed(det, f, contact=False))
+    o = det.update(math.nan, 0.5, 40.0, 50.0, True)
+    assert o.slip is False
+    o = det.update(1.0, 0.5, 40.0, math.nan, True)  # no pressure reading: never "steady"
+    assert o.slip is False
+
+
+def test_two_episodes_count_twice():
+    det = SlipDetector()
+    drop = list(np.linspace(0.5, 0.3, 5))
+    f = [0.5] * 30 + drop + [0.3] * 40 + [0.5] * 30 + drop + [0.3] * 30
+    feed(det, f)
+    assert det.events == 2
+
+
+def test_fit_compliance_recovers_slope_and_errs_soft():
+    rng = np.random.default_rng(2)
+    f = np.linspace(0.15, 0.6, 40)
+    b = 50.0 + 1.5 * f + 1.0 * rng.standard_normal(f.size)  # 1.5 deg/N: ~0.67 N/deg, a cup
+    s = fit_compliance(f, b)
+    assert s is not None and abs(s.compliance_deg_per_n - 1.5) < 3 * s.compliance_se_deg_per_n
+    assert s.stiffness_low_n_per_deg < s.stiffness_n_per_deg or not math.isfinite(s.stiffness_n_per_deg)
+    assert s.compliance_se_deg_per_n > 0
+    rigid = fit_compliance(f, 50.0 + 0.0 * f)
+    assert rigid is not None and rigid.stiffness_low_n_per_deg == math.inf
+    assert fit_compliance([0.2, 0.3], [1.0, 2.0]) is None
+    assert fit_compliance([0.3] * 10, list(range(10))) is None
+
+
+def test_probe_starts_at_first_contact():
+    pr = StiffnessProbe(contact_on_n=0.15)
+    for f, c in [(0.0, False), (0.1, False), (0.2, True), (0.3, True)]:
+        pr.update(f, 40.0 + f, c)
+    assert pr.force == [0.2, 0.3]
+    assert pr.result() is None  # fewer than 5 samples
+
+
+@pytest.mark.parametrize("window", [0.05, 0.2])
+def test_window_parameter_is_used(window):
+    det = SlipDetector(SlipParams(window_s=window))
+    f = [0.5] * 60 + list(np.linspace(0.5, 0.3, 4)) + [0.3] * 30
+    assert any(o.slip for o in feed(det, f))
