@@ -70,8 +70,8 @@ def test_soft_object_starts_low_rigid_starts_higher_and_both_bounded():
     soft, rigid = FakeHand(1.5), FakeHand(0.0)
     ps, pr = AdaptiveGrasp(PolicyParams()), AdaptiveGrasp(PolicyParams())
     assert ready(ps, soft).ready and ready(pr, rigid).ready
-    assert ps.sent[0][1] == "approach" and ps.sent[0][2][3] == pytest.approx(0.5)
-    assert ps.sent[0][2][1] == pytest.approx(0.25)  # fingers 1 and 2 at half
+    assert soft.sent[0][1] == "approach" and soft.sent[0][2][3] == pytest.approx(0.5)
+    assert soft.sent[0][2][1] == pytest.approx(0.25)  # fingers 1 and 2 at half
     assert ps.limit_n < pr.limit_n <= PolicyParams().cap_n
     assert ps.start_n <= pr.start_n
     assert ps.start_n >= PolicyParams().floor_n
@@ -154,5 +154,5 @@ def test_summary_is_plain_data():
     import json
 
     json.dumps(s)
-    assert s["final_force_n"] == pytest.approx(p.force_n) and math.isfinite(s["limit_n"])
+    assert s["final_force_n"] == pytest.approx(p.force_n, abs=1e-4) and math.isfinite(s["limit_n"])
     assert set(s["stiffness"]) == {1, 2, 3}

@@ -48,10 +48,10 @@ def test_fast_force_drop_at_steady_pressure_is_one_slip_event_held_then_cleared(
     assert not out[-1].slip
 
 
-def test_force_drop_with_falling_pressure_is_the_controller_not_slip():
+def test_force_drop_with_falling_pressure_is_the_drive_not_slip():
     det = SlipDetector()
-    f = [0.5] * 60 + list(np.linspace(0.5, 0.35, 6)) + [0.35] * 30
-    p = [50.0] * 60 + list(np.linspace(50.0, 40.0, 6)) + [40.0] * 30
+    f = [0.5] * 60 + list(np.linspace(0.5, 0.0, 6)) + [0.0] * 30  # a vent: the pressure collapses first
+    p = [50.0] * 59 + list(np.linspace(50.0, 10.0, 7)) + [5.0] * 30
     out = feed(det, f, pressures=p)
     assert not any(o.slip for o in out)
 
@@ -67,6 +67,9 @@ def test_bend_change_at_steady_pressure_is_slip():
     b = [40.0] * 30 + list(np.linspace(40.0, 45.0, 5)) + [45.0] * 30
     out = feed(det, [0.5] * len(b), bends=b)
     assert any(o.slip for o in out) and det.events == 1
+    moving = SlipDetector()  # the same bend change with the pressure rising: the drive moved the finger
+    out = feed(moving, [0.5] * len(b), bends=b, pressures=[40.0] * 30 + list(np.linspace(40.0, 50.0, 5)) + [50.0] * 30)
+    assert not any(o.slip for o in out)
 
 
 def test_no_contact_no_slip_and_bad_input_is_harmless():

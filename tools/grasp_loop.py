@@ -167,12 +167,13 @@ class GraspLoop:
                 self.command(i, "approach", target_n=fixed_n * (1.0 if i == 3 else 0.5))
             self.run(3.0)
         f_before = [f.force for f in h.fingers]
+        ev0 = [self.states[i].slip_events for i in FINGERS]
         h.action("lift-shake", height_m=0.3, shake_s=shake_s, seed=int(ts % (2**62)))
         self.run(h.scene.arm.lift_s + shake_s + 0.1, tick)
         out = {"object": obj, "trial": k, "trial_seed": ts, "dropped": h.dropped, "deformed": h.deformed,
                "broken": h.broken, "max_squeeze_n": h.max_squeeze, "slip_mm": h.slip_mm,
                "true_force_before_n": f_before, "est_force_n": [self.states[i].force_contact_n for i in FINGERS],
-               "slip_events": [self.states[i].slip_events for i in FINGERS]}
+               "slip_events_lift": [self.states[i].slip_events - e for i, e in zip(FINGERS, ev0)]}
         out["success"] = not (out["dropped"] or out["deformed"] or out["broken"])
         if pol is not None:
             s = pol.summary()

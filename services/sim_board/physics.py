@@ -708,7 +708,8 @@ class Hand:
                     self._drop()
                     return
             if self.real and self.scene.arm.finger_load:
-                self._finger_load(a, b, c, self.mu * (a + b + c) if self._slip_v > 0.0 else weight)
+                cap = self.mu * (a + b + c)  # friction carries at most mu N, either way (upwards: not a slip)
+                self._finger_load(a, b, c, cap if self._slip_v > 0.0 else max(-cap, min(weight, cap)))
         elif self.real:
             self._unload()  # on the table: the table carries the weight
 

@@ -168,13 +168,15 @@ class AdaptiveGrasp:
             for i, o in obs.items():
                 if i in self._probes:
                     self._probes[i].update(o.force_n, o.bend_deg, o.contact)
-            if self._settled(t_s, obs) or self._timed_out(t_s):
-                return self._choose(t_s, obs, timed_out=not self._settled(t_s, obs))
+            settled = self._settled(t_s, obs)
+            if settled or self._timed_out(t_s):
+                return self._choose(t_s, obs, timed_out=not settled)
             return Decision("touch")
         if self.phase == "set":
-            if self._settled(t_s, obs) or self._timed_out(t_s):
+            settled = self._settled(t_s, obs)
+            if settled or self._timed_out(t_s):
                 self._slip0 = {i: o.slip_events for i, o in obs.items()}
-                ev = "on target" if self._ok_since is not None else "not settled: ready as it is"
+                ev = "on target" if settled else "not settled: ready as it is"
                 self._enter(t_s, "hold", ev)
                 return Decision("hold", ready=True, event=ev)
             return Decision("set")

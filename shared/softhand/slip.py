@@ -9,10 +9,10 @@ finger that points down that load opens the finger (docs/sim.md, "Inertial load 
 fingers"), so the contact force falls while the valve duty, hence the chamber pressure, stays
 where it was. A controller lowering the force lowers the pressure first. The detector
 therefore flags, while in contact:
-  * a fast drop of the contact force: more than `drop_n` within `window_s`, with the
-    pressure steady (changed by less than `pressure_band_kpa`) over the same window; or
-  * a bend change of more than `bend_change_deg` within `window_s` at steady pressure (the
-    finger moves although its drive does not).
+  * a fast drop of the contact force: more than `drop_n` within `window_s`, while the
+    pressure did not fall by more than `pressure_band_kpa` over the same window; or
+  * a bend change of more than `bend_change_deg` between the window's halves (their means) at a
+    steady pressure (the finger moves although its drive does not).
 The flag is held for `hold_s` after the last detection (a 50 Hz client polling the latest
 state cannot miss it) and every new episode increments `events`; `rate_n_s` is the force's
 drop rate over the window (N/s, positive when the force falls, least squares).
@@ -44,16 +44,16 @@ class SlipParams:
     #: near 0.5 N) and the hysteresis / creep of the strip move it by percent over seconds, not 100 ms:
     #: 0.05 N within 0.1 s (0.5 N/s) is several noise widths and ~10 % of the lowest grasp force
     drop_n: float = 0.05
-    #: the line pressure ripples 6-10 kPa peak to peak at the PWM's 30 Hz (docs/sim.md); averaged over the
-    #: window's halves it stays within ~2 kPa at a constant duty, while a controller lowering the force by
-    #: 0.05 N changes it by ~1 kPa (k_p ~0.07 N/kPa): "steady" is within this band
-    pressure_band_kpa: float = 3.0
+    #: the line pressure ripples 6-10 kPa peak to peak at the PWM's 30 Hz (docs/sim.md); two consecutive
+    #: samples at 60 Hz average it out. A fall of more than this is the drive's doing: at k_p ~0.07 N/kPa
+    #: (chamber area x offset / contact arm, docs/sim.md) 0.5 kPa lowers the force by 0.035 N, less than drop_n
+    pressure_band_kpa: float = 0.5
     #: the flex sensor's noise (~1.4 deg per frame: 1.5 counts of valve-switching noise) and its 4 deg play:
     #: a bend change of more than this within the window at a steady drive is movement
     bend_change_deg: float = 3.0
     #: the flag is held this long after the last detection
     hold_s: float = 0.25
-    #: history kept beyond the window, for the steady-pressure test (s)
+    #: at least this many samples in the window before anything is judged
     min_samples: int = 4
 
 
@@ -109,13 +109,19 @@ class SlipDetector:
             rate = -_slope(ts, fs)
             drop = max(fs) - force_n  # from the window's peak to now
             half = len(h) // 2
-            pa = [x[3] for x in list(h)[:half]]
-            pb = [x[3] for x in list(h)[half:]]
-            steady = all(math.isfinite(x) for x in pa + pb) and abs(sum(pb) / len(pb) - sum(pa) / len(pa)) \
-                < p.pressure_band_kpa
-            bs = [x[2] for x in h]
-            hit = steady and ((drop > p.drop_n and rate > p.drop_n / p.window_s)
-                              or (max(bs) - min(bs) > p.bend_change_deg))
+            hl = list(h)
+            # the pressure's change over the window from its first and last two samples: at 60 Hz two samples
+            # span one period of the PWM's 30 Hz ripple, which their mean cancels (as the estimator's filter)
+            pa = [x[3] for x in hl[:2]]
+            pb = [x[3] for x in hl[-2:]]
+            dp = sum(pb) / 2.0 - sum(pa) / 2.0 if all(math.isfinite(x) for x in pa + pb) else math.nan
+            ba = [x[2] for x in hl[:half]]
+            bb = [x[2] for x in hl[half:]]
+            moved = abs(sum(bb) / len(bb) - sum(ba) / len(ba))  # half-window means: the flex noise averages
+            fast_drop = drop > p.drop_n and rate > p.drop_n / p.window_s
+            # the force fell while the pressure did not (a vent or a lower set-point lowers the pressure first);
+            # the bend moved while the pressure stood still
+            hit = (fast_drop and dp > -p.pressure_band_kpa) or (moved > p.bend_change_deg and abs(dp) < p.pressure_band_kpa)
         elif not contact:
             h.clear()
             h.append((t_s, force_n, bend_deg, pressure_kpa))

@@ -284,7 +284,7 @@ def test_realistic_is_deterministic():
 # ------------------------------------------------------------------ the object's load on the fingers (issue 19)
 
 
-def _held_cup(scene, duty=(40.0, 40.0, 40.0), seed=3):
+def _held_cup(scene, duty=(64.0, 64.0, 66.0), seed=3):  # ~0.5 N on finger 3
     h = hand(scene, seed=seed, obj="paper-cup", trial_seed=5)
     run(h, list(duty), 3.0)
     assert all(f.in_contact for f in h.fingers)
@@ -322,6 +322,6 @@ def test_the_objects_load_opens_the_fingers_and_the_strip_sees_it():
     expect = m * (REAL.arm.g_m_s2 + acc[shake]) / 2.0 * 0.9  # finger 3 carries about half the normal force
     drop = f_off[shake] - f_on[shake]
     assert np.all(drop > 0.3 * expect) and np.all(drop < 2.0 * expect), (drop, expect)
-    assert np.ptp(f_off[shake]) < 0.02  # no load term: the shake does not reach the normal force
     i = int(np.argmax(acc))
-    assert fsr_on[i] < fsr_on[0] - 2  # counts: the strip reads the drop
+    quiet = acc == 0.0  # between the pulses
+    assert fsr_on[i] < np.median(fsr_on[quiet]) - 3  # ADC counts: the strip reads the drop

@@ -105,3 +105,36 @@ def test_outcomes_follow_applied_force_not_target(shared_hand):
     assert rh["deformed_pct"] > rn["deformed_pct"], (rn, rh)
     # the normal run's squeeze stays near the set-point (estimate ~ truth): not the cause of the difference
     assert rn["max_squeeze_mean_n"] < 1.5 * 1.35
+
+
+@pytest.mark.extended
+@pytest.mark.timeout(200)
+def test_policy_both_runs_the_adaptive_grasp_on_the_same_cups(tmp_path, runtime_dir, hand_id):
+    """--policy both over the real processes: a fixed set-point and the adaptive grasp on the same cups,
+    metrics.adaptive with the issue's names, the comparison and its words in the report."""
+    out = tmp_path / "sg"
+    base = base_args(hand_id, tmp_path / "cal", sim=True)
+    a = all_exp.experiment_args(base, "safe-grasp", out, objects="paper-cup", forces="1", trials=2,
+                                duration_scale=0.3, baseline="none", policy="both")
+    r = all_exp.run_one("safe-grasp", a)
+    assert r["rc"] == 0, r.get("error")
+    m = json.loads((out / "results.json").read_text())["metrics"]
+    (row,) = m["adaptive"]
+    assert {"object", "trials", "dropped_pct", "deformed_pct", "broken_pct", "success_pct", "success_ci95",
+            "final_force_n_mean"} <= set(row)
+    assert row["object"] == "paper-cup" and row["trials"] == 2
+    lim = json.loads((out / "results.json").read_text()).get("hand_ran", {})
+    assert 0 < row["final_force_n_mean"] <= 5.0, (row, lim)
+    tr = m["adaptive_trials"]
+    assert [t["trial"] for t in tr] == [0, 1] and all(t["phase"] == "hold" for t in tr)
+    assert all(t["limit_n"] <= t["params"]["cap_n"] for t in tr)
+    with open(out / "trials.csv") as f:
+        rows = list(csv.DictReader(f))
+    ad = [x for x in rows if x["controller"] == "adaptive"]
+    fx = [x for x in rows if x["controller"] == "force"]
+    assert len(ad) == 2 and len(fx) == 2
+    assert [x["trial_seed"] for x in ad] == [x["trial_seed"] for x in fx]  # common random numbers
+    v = m["adaptive_versus"]["objects"]["paper-cup"]
+    assert v["best_single_setpoint"]["target_n"] == 1.0
+    assert v["best_single_setpoint"]["word"] in ("higher", "lower", "indistinguishable")
+    assert "## Adaptive grasp" in (out / "report.md").read_text()

@@ -210,3 +210,61 @@ def test_every_table_percentage_has_its_wilson_interval_and_the_paper_is_placed_
     assert v["within"] == 2 and v["of"] == 4
     md = T.table_i_markdown(rows)
     assert "10 % [2-40]" in md
+
+
+# ------------------------------------------------------------------ the adaptive policy's rows (issue 19)
+
+
+def _tr(obj, f, k, controller="force", **kw):
+    return T.Trial(obj, f, k, 100 + k, controller=controller, **kw)
+
+
+def test_adaptive_rows_one_per_object_with_intervals_and_final_force():
+    ts = [_tr("plastic-cup", 0.6 + 0.1 * k, k, "adaptive", deformed=(k == 0)) for k in range(4)]
+    ts += [_tr("eggshell", 1.0, k, "adaptive") for k in range(2)] + [_tr("plastic-cup", 2.0, 0)]
+    rows = T.adaptive_rows(ts, ["plastic-cup", "eggshell", "paper-cup"])
+    assert [r["object"] for r in rows] == ["plastic-cup", "eggshell"]
+    r = rows[0]
+    assert {"object", "trials", "dropped_pct", "deformed_pct", "broken_pct", "success_pct", "success_ci95",
+            "final_force_n_mean"} <= set(r)
+    assert r["trials"] == 4 and r["success_pct"] == 75.0 and r["deformed_pct"] == 25.0
+    assert r["final_force_n_mean"] == pytest.approx(0.75)
+    lo, hi = r["success_ci95"]
+    assert lo < 75.0 < hi
+
+
+def test_versus_word_from_the_intervals():
+    assert T.versus_word((20, 20), (2, 10)) == "higher"
+    assert T.versus_word((2, 10), (20, 20)) == "lower"
+    assert T.versus_word((19, 20), (9, 10)) == "indistinguishable"
+    assert T.versus_word((1, 0), (1, 1)) == "not comparable"
+
+
+def test_best_single_setpoint_maximises_the_worst_object():
+    rows = [{"object": "a", "target_n": 2.0, "success_pct": 100.0}, {"object": "b", "target_n": 2.0, "success_pct": 10.0},
+            {"object": "a", "target_n": 1.0, "success_pct": 60.0}, {"object": "b", "target_n": 1.0, "success_pct": 60.0},
+            {"object": "a", "target_n": 0.5, "success_pct": 60.0}, {"object": "b", "target_n": 0.5, "success_pct": 60.0}]
+    assert T.best_single_setpoint(rows, ["a", "b"]) == 0.5  # 1.0 and 0.5 tie on the worst and the mean: lower
+    rows[2]["success_pct"] = 70.0
+    assert T.best_single_setpoint(rows, ["a", "b"]) == 1.0  # the same worst object, a better mean
+    assert T.best_single_setpoint(rows, ["a"]) == 2.0  # one object: its best
+    assert T.best_single_setpoint(rows, ["a", "c"]) is None
+
+
+def test_adaptive_versus_compares_with_the_papers_best_and_the_best_single_setpoint():
+    fixed = [_tr("plastic-cup", f, k, deformed=(f == 2.0)) for f in (2.0, 1.0) for k in range(10)]
+    fixed += [_tr("paper-cup", f, k, dropped=(f == 1.0)) for f in (2.0, 1.0) for k in range(10)]
+    ad = [_tr(o, 1.2, k, "adaptive") for o in ("plastic-cup", "paper-cup") for k in range(20)]
+    v = T.adaptive_versus(T.adaptive_rows(ad), T.outcome_table(fixed))
+    assert v["best_single_setpoint_n"] in (1.0, 2.0)
+    pc = v["objects"]["plastic-cup"]
+    assert pc["paper_best_setpoint"]["target_n"] == 1.0 and pc["paper_best_setpoint"]["success_pct"] == 100.0
+    assert pc["paper_best_setpoint"]["word"] == "indistinguishable"
+    assert pc["paper_reported"]["success_pct"] == 90.0  # Table I at 1 N: 0 % dropped, 10 % deformed
+    pp = v["objects"]["paper-cup"]
+    assert pp["paper_best_setpoint"]["target_n"] == 2.0
+    bs = pp["best_single_setpoint"]
+    assert bs["success_pct"] in (0.0, 100.0)
+    assert bs["word"] == ("higher" if bs["success_pct"] == 0.0 else "indistinguishable")
+    md = T.adaptive_versus_markdown(v)
+    assert "adaptive **" in md and "Empty paper cup" in md

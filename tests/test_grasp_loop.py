@@ -1,0 +1,39 @@
+"""The adaptive policy end to end on the simulator's physics, in one process (tools/grasp_loop.py).
+
+The real estimator, the real controllers and the real plant on the simulated clock (no bus: the
+experiment over the bus is tests/supervisor/test_safe_grasp.py's extended test), so one grasp of each
+kind costs about a second.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+
+import grasp_loop as G  # noqa: E402
+
+pytestmark = [pytest.mark.timeout(120), pytest.mark.extended]  # ~5 s quiet, 13 s at load 18: not in the default budget
+
+
+@pytest.fixture(scope="module")
+def loop():
+    lp = G.GraspLoop(seed=2)
+    lp.calibrate(ramps=3)
+    return lp
+
+
+def test_adaptive_grasp_holds_a_paper_cup_below_the_hands_limit(loop):
+    r = loop.trial("paper-cup", 0, seed=2)
+    assert r["success"], r
+    assert loop.cfg.limits.max_target_n >= r["limit_n"] >= r["final_force_n"] >= r["start_n"] > 0
+    assert r["max_squeeze_n"] < loop.cfg.limits.hard_force_limit_n
+
+
+def test_the_shakes_load_shows_as_slip_events_on_the_state(loop):
+    """A light fixed grasp of the paper cup: the shake's load pulses reach the strip as slip events."""
+    r = loop.trial("paper-cup", 1, seed=2, fixed_n=0.5)
+    assert sum(r["slip_events_lift"]) > 0, r
