@@ -1,0 +1,45 @@
+"""The "Adaptive grasp" block of docs/results.md from two safe-grasp runs (adaptive, fixed set-points).
+
+    python tools/adaptive_report.py ADAPTIVE/results.json FIXED/results.json [more FIXED ...]
+
+`safe-grasp --policy both` puts both in one results.json (metrics.adaptive_versus); this joins two
+runs made apart (e.g. 20 adaptive grasps per object and the fixed set-points at 10 per cell, the same
+seed, so trial k is the same cup in both). Every word comes from softhand's tables
+(tables.adaptive_versus: the 95 % Wilson intervals), nothing is written by hand.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from softhand_services.supervisor import tables as T
+
+
+def block(adaptive_doc: dict, fixed_docs: list[dict]) -> str:
+    ma = adaptive_doc["metrics"]
+    fixed_rows = [r for d in fixed_docs for r in d["metrics"].get("table", [])]
+    v = T.adaptive_versus(ma["adaptive"], fixed_rows)
+    o = ma.get("options", {})
+    fo = [d["metrics"].get("options", {}) for d in fixed_docs]
+    L = [f"Adaptive: {o.get('trials')} grasps per object, seed {adaptive_doc.get('seed')}, profile "
+         f"{ma.get('sim_profile')}; fixed set-points "
+         + ", ".join(f"{'/'.join(T.fmt_force(f) for f in x.get('forces', []))} N at {x.get('trials')} per cell, seed "
+                     f"{d.get('seed')}" for x, d in zip(fo, fixed_docs)) + ".", "",
+         T.adaptive_markdown(ma["adaptive"]), "", T.adaptive_versus_markdown(v)]
+    return "\n".join(L)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) < 2:
+        print(__doc__)
+        return 2
+    docs = [json.loads(Path(p).read_text()) for p in argv]
+    print(block(docs[0], docs[1:]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
