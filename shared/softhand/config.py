@@ -123,6 +123,19 @@ class EstimatorSection:
     contact_off_n: float = _f(0.08, 0.0, 100.0)
     calibration_dir: str = _f("../../var/calibration/sim")
     max_degree: int = _f(8, 0, 12)
+    # which family `softhand calibrate` installs: auto = the smallest held-out error (decision 0023)
+    model_family: str = _f("auto", choices=("auto", "paper", "branches", "conductance", "conductance-branches"))
+    # quality gates (issue 15.3): a model failing any is refused by calibrate and by the estimator
+    model_r2_min: float = _f(0.5, -1e9, 1.0)
+    model_min_samples: int = _f(50, 1, 2**31)
+    model_residual_max_n: float = _f(0.3, 0.0, 1e6)
+    model_internal_min_n: float = _f(-0.3, -1000.0, 0.0)  # an FSR reads >= 0: F_i far below 0 is unphysical
+    model_internal_max_n: float = _f(10.0, 0.0, 1000.0)  # the bent strip alone: well below the FSR's range
+    # re-zero in free space: the finger open (bend within rezero_bend_deg of the calibrated minimum) and no
+    # contact for rezero_s: the residual F_c_raw becomes the offset (0: off). Limited to +-rezero_max_n
+    rezero_s: float = _f(1.0, 0.0, 3600.0)
+    rezero_bend_deg: float = _f(5.0, 0.0, 90.0)
+    rezero_max_n: float = _f(0.1, 0.0, 10.0)
 
 
 #: how the `paper` profile reads eq. 5 (docs/decisions/0017): the output "added to the current duty"
@@ -219,6 +232,16 @@ class SimSection:
 
 
 @dataclass
+class RealtimeSection:
+    """Scheduling of the hot-path services (board-io, force-estimator, finger-controllers; softhand.realtime)."""
+
+    priority: int = _f(0, 0, 99)  # SCHED_FIFO priority where the OS permits it (CAP_SYS_NICE); 0 = normal
+    nice: int = _f(0, -20, 19)  # with priority 0: the ordinary scheduler's nice value (below 0 needs CAP_SYS_NICE)
+    cpus: str = _f("")  # CPU list for them, e.g. "1" or "0-1"; "" = any CPU
+    gc_freeze: bool = _f(True)  # gc.freeze() after start-up and rare young collections
+
+
+@dataclass
 class HandConfig:
     hand: HandSection = field(default_factory=HandSection)
     serial: SerialSection = field(default_factory=SerialSection)
@@ -228,6 +251,7 @@ class HandConfig:
     control: ControlSection = field(default_factory=ControlSection)
     fingers: dict = field(default_factory=dict)  # int -> FingerSection
     sim: SimSection = field(default_factory=SimSection)
+    realtime: RealtimeSection = field(default_factory=RealtimeSection)
     source: str = ""
 
     # -------------------------------------------------------------- helpers
@@ -372,6 +396,12 @@ def hand_from_dict(data: dict, path: str | os.PathLike = "<dict>") -> HandConfig
     if cfg.control.profile not in profiles:
         raise ConfigError(path, "control.profile", cfg.control.profile, f"one of the profiles: {', '.join(profiles)}")
     # cross-field checks
+    try:
+        from .realtime import parse_cpus
+
+        parse_cpus(cfg.realtime.cpus)
+    except ValueError as err:
+        raise ConfigError(path, "realtime.cpus", cfg.realtime.cpus, f"a CPU list like \"1\" or \"0-1,3\" ({err})") from None
     e = cfg.estimator
     if e.contact_off_n > e.contact_on_n:
         raise ConfigError(path, "estimator.contact_off_n", e.contact_off_n, f"<= estimator.contact_on_n ({e.contact_on_n}) for hysteresis")
