@@ -508,6 +508,12 @@ def adaptive_rows(trials: Iterable[Trial], objects: Sequence[str] | None = None)
             row[f"{name}_pct"] = _pct(k, n)
             row[f"{name}_ci95"] = wilson_ci95_pct(k, n)
         row["successes"] = sum(t.success for t in g)
+        # the outcome rule is the fixed set-points' (not dropped, deformed or broken); a grasp that was never
+        # lifted (a controller vented it, e.g. stale state on a loaded machine) is counted here as well
+        row["not_lifted"] = sum(not t.lifted for t in g)
+        lifted = [t for t in g if t.lifted]
+        row["lifted_success_pct"] = _pct(sum(t.success for t in lifted), len(lifted))
+        row["lifted_success_ci95"] = wilson_ci95_pct(sum(t.success for t in lifted), len(lifted))
         f = [t.target_n for t in g if math.isfinite(t.target_n)]
         row["final_force_n_mean"] = round(float(np.mean(f)), 3) if f else None
         row["final_force_n_range"] = [round(min(f), 3), round(max(f), 3)] if f else None
@@ -582,20 +588,21 @@ def adaptive_versus(adaptive: Sequence[dict], fixed_rows: Sequence[dict]) -> dic
 
 
 def _pct_ci(p, ci) -> str:
-    if p is None:
+    if p is None or not math.isfinite(p):
         return "-"
     return f"{p:.0f} %" + (f" [{ci[0]:.0f}, {ci[1]:.0f}]" if ci else "")
 
 
 def adaptive_markdown(rows: Sequence[dict]) -> str:
-    L = ["| object | trials | success | dropped | damaged | final force of finger 3 (mean, range) |",
-         "|---|---|---|---|---|---|"]
+    L = ["| object | trials | success | dropped | damaged | not lifted | success of the lifted | final force of finger 3 "
+         "(mean, range) |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         dmg = ("broken", r["broken_pct"], r["broken_ci95"]) if r["object"] == "eggshell" else \
             ("deformed", r["deformed_pct"], r["deformed_ci95"])
         fr = r.get("final_force_n_range")
         L.append(f"| {label(r['object'])} | {r['trials']} | {_pct_ci(r['success_pct'], r['success_ci95'])} | "
                  f"{_pct_ci(r['dropped_pct'], r['dropped_ci95'])} | {dmg[0]} {_pct_ci(dmg[1], dmg[2])} | "
+                 f"{r.get('not_lifted', 0)} | {_pct_ci(r.get('lifted_success_pct'), r.get('lifted_success_ci95'))} | "
                  + (f"{r['final_force_n_mean']:.2f} N ({fr[0]:.2f}-{fr[1]:.2f})" if fr else "-") + " |")
     return "\n".join(L)
 

@@ -216,6 +216,7 @@ def test_every_table_percentage_has_its_wilson_interval_and_the_paper_is_placed_
 
 
 def _tr(obj, f, k, controller="force", **kw):
+    kw.setdefault("lifted", True)
     return T.Trial(obj, f, k, 100 + k, controller=controller, **kw)
 
 
@@ -231,6 +232,11 @@ def test_adaptive_rows_one_per_object_with_intervals_and_final_force():
     assert r["final_force_n_mean"] == pytest.approx(0.75)
     lo, hi = r["success_ci95"]
     assert lo < 75.0 < hi
+    assert r["not_lifted"] == 0 and r["lifted_success_pct"] == 75.0
+    vented = T.adaptive_rows([_tr("eggshell", 0.3, 0, "adaptive", lifted=False), _tr("eggshell", 0.3, 1, "adaptive")])
+    assert vented[0]["not_lifted"] == 1 and vented[0]["success_pct"] == 100.0  # the fixed set-points' rule ...
+    assert vented[0]["lifted_success_pct"] == 100.0 and vented[0]["lifted_success_ci95"][1] == 100.0  # ... of 1
+    assert "| 1 |" in T.adaptive_markdown(vented)
 
 
 def test_versus_word_from_the_intervals():
