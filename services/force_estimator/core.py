@@ -24,6 +24,7 @@ import numpy as np
 from softhand.contract import FINGERS, CalibrationModel, FingerState, SensorFrame
 from softhand.filters import ContactDetector, FrameClock, make_filter
 from softhand.force_models import ModelEvaluator
+from softhand.slip import SlipDetector
 
 LUT_SIZE = 1024  # the contract carries 10-bit ADC counts (0..1023)
 
@@ -90,6 +91,8 @@ class FingerChannel:
         self.idle_s = 0.0  # how long the finger has been open and out of contact
         self.swaps = 0
         self._contact = False
+        self.slip = SlipDetector()
+        self.t_s = 0.0  # board time since start, from the frame clock (the slip detector's clock)
 
     @property
     def model(self) -> CalibrationModel | None:
@@ -116,7 +119,8 @@ class FingerChannel:
         lo = p.lo if p is not None else 0.0
         return (not self._contact) and bend <= lo + self.rezero_bend_deg
 
-    def step(self, seq: int, t_ns: int, flex_adc: int, fsr_adc: int, dt_s: float) -> FingerState:
+    def step(self, seq: int, t_ns: int, flex_adc: int, fsr_adc: int, dt_s: float,
+             pressure_kpa: float = math.nan) -> FingerState:
         # filters can leave -2e-16 after a step to zero: clamp into the contract's ranges
         f_m = min(max(self.force_filter.update(self.force_lut[fsr_adc], dt_s), 0.0), 1000.0)
         bend = min(max(self.bend_filter.update(self.bend_lut[flex_adc], dt_s), -360.0), 360.0)
@@ -143,10 +147,14 @@ class FingerChannel:
                 self.zero_n = 0.0
                 self.idle_s = 0.0
                 self.swaps += 1
+        self.t_s += dt_s
+        sl = self.slip.update(self.t_s, f_c, bend, pressure_kpa, self._contact)
+        rate = sl.rate_n_s if -1e4 < sl.rate_n_s < 1e4 else (1e4 if sl.rate_n_s > 0 else -1e4)
         return FingerState(
             finger=self.finger, seq=seq, t_ns=t_ns, bend_deg=bend, force_measured_n=f_m,
             force_internal_n=f_i, force_contact_n=f_c, force_contact_raw_n=raw,
             contact=self._contact, saturated=self.sat_lut[fsr_adc], model_degree=degree,
+            slip=sl.slip, slip_rate_n_s=rate, slip_events=sl.events,
         )
 
     def _rezero(self, idle: bool, f_m: float, p: ModelEvaluator, bend: float, dt_s: float) -> None:
@@ -197,5 +205,5 @@ class Estimator:
     def step(self, frame: SensorFrame) -> list[FingerState]:
         with self._lock:  # one frame at a time: the filters are stateful
             dt = self.clock.dt(frame.board_us)
-            seq, t_ns, flex, fsr = frame.seq, frame.t_ns, frame.flex_adc, frame.fsr_adc
-            return [ch.step(seq, t_ns, flex[i - 1], fsr[i - 1], dt) for i, ch in self.channels.items()]
+            seq, t_ns, flex, fsr, kpa = frame.seq, frame.t_ns, frame.flex_adc, frame.fsr_adc, frame.pressure_kpa
+            return [ch.step(seq, t_ns, flex[i - 1], fsr[i - 1], dt, kpa[i - 1]) for i, ch in self.channels.items()]

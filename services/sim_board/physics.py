@@ -45,6 +45,7 @@ __all__ = ["BALANCE_MAX_MM", "REST_DEG", "SCALE_RESOLUTION_KG", "Finger", "Hand"
            "RealFinger", "contact_bend_deg", "reach", "reach_slope", "solve_balance"]
 
 _TWO_PI = 2.0 * math.pi
+_DEG = math.pi / 180.0
 BALANCE_MAX_MM = 30.0  # the object never slides further than this from where it was placed
 SCALE_RESOLUTION_KG = 0.001  # the estimation-accuracy reference: a kitchen scale reading in grams
 REST_DEG = 1.0  # a finger below this bend is at rest (between repetitions)
@@ -145,6 +146,7 @@ class Hand:
         self._h = 0.0
         for f in self.fingers:
             f.clear_contact()
+        self._unload()
 
     def place(self, kind: str, distance_mm=None, trial_seed: int | None = None, scene_id: int = 0) -> None:
         """Put an object (or none) in the hand's reach; per-trial properties from trial_seed."""
@@ -229,6 +231,30 @@ class Hand:
         self._slip_v = 0.0
         for f in self.fingers:
             f.clear_contact()
+        self._unload()
+
+    def _unload(self) -> None:
+        if self.real:
+            for f in self.fingers:
+                f.load_n = 0.0
+
+    def _finger_load(self, a: float, b: float, c: float, load_total_n: float) -> None:
+        """The object's load on the fingers (realistic / harsh; docs/sim.md "Inertial load on the fingers").
+
+        The fingers point down at the object (the hand above it, arm.finger_load): the load the
+        pads carry by friction (m (g + a) while the object sticks, the kinetic mu N while it slides)
+        pulls each pad down, shared in proportion to the normal forces (friction ~ normal force).
+        On a finger bent towards the object that pull has a moment arm equal to the contact point's
+        lateral deflection L reach(theta), and opens the finger: in the torque balance it acts as a
+        contact force T_i L reach(theta) / contact_arm against the pressure's.
+        """
+        tot = a + b + c
+        for f, fi in zip(self.fingers, (a, b, c)):
+            if tot <= 0.0 or f.th_c == math.inf:
+                f.load_n = 0.0
+                continue
+            lever = f.m.length_mm * reach(f.theta * _DEG) / f.m.contact_arm_mm
+            f.load_n = load_total_n * fi / tot * lever
 
     # ------------------------------------------------------------ dynamics
     def _arm_accel(self) -> float:
@@ -379,7 +405,8 @@ class Hand:
                 self._drop()
                 return
             m = self.mass
-            excess = m * (self.scene.arm.g_m_s2 + acc) - self.mu * (a + b + c)
+            weight = m * (self.scene.arm.g_m_s2 + acc)
+            excess = weight - self.mu * (a + b + c)
             v = self._slip_v
             if excess > 0.0 or v > 0.0:
                 v += excess / m * self.dt
@@ -389,6 +416,12 @@ class Hand:
                 self.slip_mm += v * self.dt * 1000.0
                 if self.slip_mm > self.scene.arm.slip_drop_mm:
                     self._drop()
+                    return
+            if self.real and self.scene.arm.finger_load:
+                cap = self.mu * (a + b + c)  # friction carries at most mu N, either way (upwards: not a slip)
+                self._finger_load(a, b, c, cap if self._slip_v > 0.0 else max(-cap, min(weight, cap)))
+        elif self.real:
+            self._unload()  # on the table: the table carries the weight
 
     def _check_rest(self) -> None:
         """A repetition ends when the finger is back at rest; the next one gets a new scatter gain.
