@@ -28,12 +28,20 @@ def decoder(topic: Topic[M], finger: int | None = None) -> Callable[[Any], M]:
     if not (topic.per_finger and "finger" in cls.SPEC):
         return lambda sample: decode(sample.payload.to_bytes())
 
+    fingers_of: dict[str, int | None] = {}  # key -> its finger: a wildcard subscription sees a few keys
+
     def dec(sample) -> M:
         msg = decode(sample.payload.to_bytes())
         want = finger
         if want is None:
-            m = topic.match(str(sample.key_expr))
-            want = m["finger"] if m is not None else None
+            key = str(sample.key_expr)
+            try:
+                want = fingers_of[key]
+            except KeyError:  # the regex once per key, not per message (board-io: every duty)
+                m = topic.match(key)
+                want = m["finger"] if m is not None else None
+                if len(fingers_of) < 64:
+                    fingers_of[key] = want
         got = getattr(msg, "finger", None)
         if got != want:
             raise ContractError(f"finger {got} in the payload but the key names finger {want}")
