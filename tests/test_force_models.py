@@ -126,6 +126,8 @@ def test_evaluator_applies_the_correction_only_in_contact_and_tracks_load_time()
     assert ev.load_s == pytest.approx(9.91)
     ev(0.0, 50.0, 0.01)
     assert ev.load_s == 0.0
+    # a barely positive estimate that the pre-load offset takes below 0 stays at 0 (no phantom pull)
+    assert ev(predict(ff, 50.0) + 0.01, 50.0, 0.01)[1] == 0.0
 
 
 def test_scale_correction_fits_the_unloading_over_reading():

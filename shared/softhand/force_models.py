@@ -294,8 +294,9 @@ class ModelEvaluator:
         if not self.corrected:
             return f_i, raw
         u = self.play.update(f_m) if self.play is not None else 0.0
-        if raw > 0.0:  # in contact: the per-part correction from the reference presses
+        if raw > 0.0:  # in contact: the per-part correction from the reference presses, never below 0
             raw = self.gain * raw / (1.0 + self.hyst * u) + self.offset + self.h * (f_i if f_i > 0.0 else 0.0)
+            raw = raw if raw > 0.0 else 0.0
         if raw > self.on_n:
             self.load_s += dt_s
             if self.creep > 0.0:

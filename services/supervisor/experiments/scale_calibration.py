@@ -305,7 +305,8 @@ def apply_scale(cfg, finger: int, cands: dict, presses: list) -> dict:
 def corrected(raw, fi, load, sf, hyst_u=None) -> np.ndarray:
     """The same correction ModelEvaluator applies in contact, vectorised (for held-out errors)."""
     r = raw / (1.0 + sf.fsr_hyst * hyst_u) if (hyst_u is not None and sf.fsr_hyst > 0.0) else raw
-    out = np.where(raw > 0.0, sf.gain * r + sf.offset_n + sf.internal_gain * np.maximum(fi, 0.0), raw)
+    out = np.where(raw > 0.0, np.maximum(sf.gain * r + sf.offset_n + sf.internal_gain * np.maximum(fi, 0.0), 0.0),
+                   raw)
     return out / (1.0 + sf.creep_per_decade * np.log10(1.0 + load))
 
 
