@@ -151,7 +151,7 @@ def run(sup: Supervisor, results, args: EstimationAccuracyConfig) -> None:
     prog = Progress(len(dists), "estimation-accuracy", stop=sup.stop)
     rows, failed, singles, retries, holds = [], [], [], [], []
     for d in dists:
-        sup.place("scale", distance_mm=_distances(finger, d), trial_seed=sup.seed(),
+        sup.place("scale", distance_mm=_distances(finger, d), trial_seed=sup.seed(), timeout_s=6.0,
                   text=f"Place the scale {d:g} mm from finger {finger} (tare it)")
 
         def one_distance():
