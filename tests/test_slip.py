@@ -117,3 +117,33 @@ def test_window_parameter_is_used(window):
     det = SlipDetector(SlipParams(window_s=window))
     f = [0.5] * 60 + list(np.linspace(0.5, 0.3, 4)) + [0.3] * 30
     assert any(o.slip for o in feed(det, f))
+
+
+def test_the_estimator_publishes_slip_on_the_finger_state():
+    """force-estimator core: a fast FSR drop at a steady pressure shows as slip on finger/<i>/state."""
+    from softhand import sensors
+    from softhand.config import load_hand
+    from softhand.contract import SensorFrame
+    from softhand_services.force_estimator.core import Estimator
+
+    cfg = load_hand()
+    est = Estimator(cfg)  # no model: F_c = F_m, enough for the wiring
+    c3 = cfg.finger(3)
+
+    def frame(k, f3, kpa):
+        fsr = [0, 0, sensors.fsr_force_to_adc(f3, c3.fsr)]
+        flex = [sensors.flex_bend_to_adc(40.0, cfg.finger(i).flex) for i in (1, 2, 3)]
+        return SensorFrame(seq=k + 1, t_ns=k, board_us=k * 16667, flex_adc=flex, fsr_adc=fsr,
+                           pressure_adc=[100, 100, 100], pressure_kpa=[kpa] * 3)
+
+    forces = [0.6] * 60 + list(np.linspace(0.6, 0.4, 5)) + [0.4] * 30
+    states = [est.step(frame(k, f, 50.0))[2] for k, f in enumerate(forces)]
+    assert not any(s.slip for s in states[:60])
+    assert any(s.slip for s in states[60:]) and states[-1].slip_events == 1
+    assert max(s.slip_rate_n_s for s in states) > 0.5
+    for s in states:
+        s.validate()  # the contract's ranges hold
+    vent = Estimator(cfg)  # the same drop while the pressure collapses: the drive, not slip
+    kpas = [50.0] * 59 + list(np.linspace(50.0, 10.0, 6)) + [5.0] * 30
+    states = [vent.step(frame(k, f, p))[2] for k, (f, p) in enumerate(zip(forces, kpas))]
+    assert not any(s.slip for s in states)
