@@ -214,7 +214,7 @@ def cmd(args) -> int:
 
 
 def grasp(args) -> int:
-    if getattr(args, "adaptive", False):
+    if args.adaptive:
         return grasp_adaptive(args)
     f = args.force
     if f is None:
@@ -287,7 +287,7 @@ def grasp_adaptive(args) -> int:
                 print(f"{ph}: {ev}", flush=True)
         n_log[0] = len(pol.log)
 
-    hold_s = float(getattr(args, "hold_s", 0.0) or 0.0)
+    hold_s = float(args.hold_s or 0.0)
     try:
         with hand:
             try:

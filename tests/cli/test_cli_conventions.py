@@ -190,3 +190,11 @@ def test_live_viewing_options_reach_the_recorder(cmd):
     st = Stack("tcp/127.0.0.1:1", hand_id="x", sim=True, recorder_args=va)  # not started: its plan only
     rec = st.child("recorder").argv
     assert rec[rec.index("run") + 1] == "recorder" and rec[-len(va):] == va
+
+
+@pytest.mark.parametrize("argv,msg", [(["grasp"], "grasp needs --force N (or --adaptive)"),
+                                      (["grasp", "--adaptive", "--force", "1"], "drop --force")])
+def test_grasp_needs_a_force_or_adaptive_never_both(argv, msg, endpoint):
+    rc, out, err = cli(*argv, "--endpoint", endpoint)
+    assert rc == 2
+    assert msg in one_line_error(err)
