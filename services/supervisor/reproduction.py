@@ -15,6 +15,7 @@ from pathlib import Path
 from softhand import metrics as M
 from softhand.registry import PAPER_EXPERIMENTS as ORDER
 
+from . import adaptive_tables as AT
 from . import tables as T
 from .results import _atomic_write
 
@@ -239,6 +240,20 @@ def part_rows(name: str, fn, run: dict | None) -> list[tuple]:
         return [(name, "-", "-", f"Report error: {e} (the experiment and the report disagree).")]
 
 
+def beyond_the_paper_md(sg: dict) -> list[str]:
+    """REPRODUCTION.md "Beyond the paper": the adaptive grasp against the fixed set-points (safe-grasp metrics)."""
+    if not sg.get("adaptive"):
+        return []
+    L = ["", "## Beyond the paper", "", "### Adaptive grasp", "",
+         "One command for every object (`safe-grasp --policy adaptive`, docs/decisions/0024-adaptive-grasp.md): "
+         "touch, stiffness from bend against force, start at half the stiffness-derived limit, raise on slip. "
+         "Same cups (trial seeds) and outcome rules as the fixed set-points; brackets: 95 % Wilson intervals.", "",
+         AT.adaptive_markdown(sg["adaptive"])]
+    if sg.get("adaptive_versus"):
+        L += ["", AT.adaptive_versus_markdown(sg["adaptive_versus"])]
+    return L
+
+
 def write_reproduction(root: Path, done: dict, wall_s: float, label: str = "all") -> Path:
     get = lambda n: (done.get(n) or {}).get("metrics") or {}  # noqa: E731
     rows = [r for name, fn in ROWS.items() for r in part_rows(name, fn, done.get(name))]
@@ -264,6 +279,7 @@ def write_reproduction(root: Path, done: dict, wall_s: float, label: str = "all"
               "", "## Table I (paper)", "", T.paper_table_markdown()]
         if sg.get("comparison_text"):
             L += ["", sg["comparison_text"]]
+    L += beyond_the_paper_md(sg)
     from .experiments.estimation_accuracy import beyond_markdown  # issue 19: every estimation model side by side
 
     est_md = beyond_markdown(get("estimation-accuracy"))

@@ -1,5 +1,5 @@
-"""The contract's choice sets (StrEnums: modes, link states, objects, sim actions, laws, model families),
-re-exported by softhand.contract, where the messages that carry them are declared."""
+"""The contract's choice sets (StrEnums: modes, link states, objects, sim actions, sensors and their faults,
+laws, model families), re-exported by softhand.contract, where the messages that carry them are declared."""
 
 from __future__ import annotations
 
@@ -36,6 +36,24 @@ class SimActionKind(StrEnum):
     LIFT_SHAKE = "lift-shake"
     LOWER = "lower"
     RELEASE_OBJECT = "release-object"
+    SENSOR_FAULT = "sensor-fault"  # break a sensor's wiring (tests of the plausibility checks, issue 15)
+
+
+class SensorKind(StrEnum):
+    """A finger's sensors (sim/action sensor-fault)."""
+
+    FSR = "fsr"
+    FLEX = "flex"
+    PRESSURE = "pressure"
+
+
+class SensorFaultKind(StrEnum):
+    """open: wire off; short: sensor bridged; stuck: the reading frozen; clear: intact again."""
+
+    OPEN = "open"
+    SHORT = "short"
+    STUCK = "stuck"
+    CLEAR = "clear"
 
 
 # the string tuples older code reads
@@ -43,6 +61,8 @@ MODES = tuple(m.value for m in Mode)
 LINK_STATES = tuple(m.value for m in LinkState)
 OBJECTS = tuple(m.value for m in ObjectKind)
 SIM_ACTIONS = tuple(m.value for m in SimActionKind)
+SENSORS = tuple(m.value for m in SensorKind)
+SENSOR_FAULTS = tuple(m.value for m in SensorFaultKind)
 
 
 class Law(StrEnum):
