@@ -22,7 +22,7 @@ SERVICES = REPO / "services"
 # themselves (the in-process loop runs the sim-board's physics and the force-estimator's core together, so it
 # can live neither in softhand nor in one service)
 ALLOWED_CROSSINGS: set[tuple[str, str]] = set()  # none: hardness reads the finger length from the sim-board's status
-TESTS_OF_TOOLS = {"tests/test_tools_sweep.py"}
+TESTS_OF_TOOLS = {"tests/test_tools_sweep.py", "tests/test_grasp_loop.py"}  # tools/sim_loop, grasp_loop: the same crossing
 LIB_USES_SERVICE: set[tuple[str, str]] = set()  # none: `softhand doctor` and board-io share softhand.hardware
 
 
