@@ -44,3 +44,18 @@ def test_dead_time_delays_the_valve():
     assert f.duty == 0.0  # not yet at the valve
     lp.run(0.01)
     assert f.duty == pytest.approx(0.5)
+
+
+@pytest.mark.extended
+@pytest.mark.timeout(300)
+def test_grasp_loop_holds_the_eggshell_on_target():
+    # the whole chain, three fingers, on the realistic plant: the eggshell is grasped on target and
+    # survives the lift (before the object balance was solved exactly it dropped every time)
+    import grasp_loop as G
+    rig = G.Rig(seed=1)
+    rig.calibrate(ramps=2)
+    r = rig.trial("eggshell", 2.0, trial_seed=7)
+    assert r.reached and not r.dropped and not r.faults, r
+    assert r.max_squeeze_n < 2.0 + G.tolerance_n(2.0) + 0.2
+    # on the table before the lift the sides balance up to the table's friction
+    assert sum(r.true_n[:2]) == pytest.approx(r.true_n[2], abs=rig.hand.mu * rig.hand.mass * 9.81 + 1e-3)
