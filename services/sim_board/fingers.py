@@ -201,6 +201,7 @@ class RealFinger:
         self.scatter = 1.0
         self.at_rest = True
         self.m_in = 0.0  # supply draw of the last step, kg/s
+        self.load_n = 0.0  # the object's load on this finger, as an opening contact force (Hand._finger_load)
         # sensor states
         self.fsr_load = 0.0
         self.fsr_u = 0.0  # 0 = loading branch, 1 = unloading branch
@@ -270,6 +271,7 @@ class RealFinger:
         kp, b_dt, p0, thm = self.k_p, self.b / dt, self.p0, self.th_max
         pe = self.p_eff + self.creep_c * self.z_creep
         thc, ka, kb = self.th_c, self.ka, self.kb
+        load = self.load_n if thc != math.inf else 0.0
         hi = thm * (1.0 - 1e-9)
         th = th0
         for _ in range(30):
@@ -278,7 +280,7 @@ class RealFinger:
                 fo, dfo = ka * x + kb * x * x, ka + 2.0 * kb * x
             else:
                 fo, dfo = 0.0, 0.0
-            g = kp * (pe + p0 * math.log(1.0 - th / thm)) - fo - b_dt * (th - th0)
+            g = kp * (pe + p0 * math.log(1.0 - th / thm)) - fo - load - b_dt * (th - th0)
             dg = -kp * p0 / (thm - th) - dfo - b_dt
             step = g / dg
             th_new = th - step

@@ -9,6 +9,7 @@ Public API (stable; the firmware-in-the-loop board and the sim-board use only th
     hand = Hand(scene, hand_cfg.fingers, seed=1, physics_hz=1000.0)   # dt = 1 / physics_hz
     hand.place(kind, distance_mm=None, trial_seed=None, scene_id=0)   # an object, or "none"
     hand.action("lift-shake" | "lower" | "release-object", height_m, shake_s, seed)
+    hand.wiring.set(finger, "fsr" | "flex" | "pressure", "open" | "short" | "stuck" | "clear")  # broken sensors
     hand.set_duty([d1, d2, d3])        # valve duty %, through the firmware's PWM (1/256 steps)
     hand.step()                        # one dt with the duties above ...
     hand.step(coil_on=(b1, b2, b3))    # ... or with the valve coils' pin states (bool, or the
@@ -38,11 +39,13 @@ from softhand import sensors
 from . import components as C
 from .fingers import Finger, RealFinger, contact_bend_deg, reach, reach_slope
 from .scene import ObjectModel, Scene
+from .wiring import SensorWiring
 
 __all__ = ["BALANCE_MAX_MM", "REST_DEG", "SCALE_RESOLUTION_KG", "Finger", "Hand",
            "RealFinger", "contact_bend_deg", "reach", "reach_slope", "solve_balance"]
 
 _TWO_PI = 2.0 * math.pi
+_DEG = math.pi / 180.0
 BALANCE_MAX_MM = 30.0  # the object never slides further than this from where it was placed
 SCALE_RESOLUTION_KG = 0.001  # the estimation-accuracy reference: a kitchen scale reading in grams
 REST_DEG = 1.0  # a finger below this bend is at rest (between repetitions)
@@ -114,6 +117,7 @@ class Hand:
             f.scatter = 1.0 + f.m.scatter_pct / 100.0 * self._rng_phys.gauss(0.0, 1.0)
             f.at_rest = True
         self.scene_id = 0
+        self.wiring = SensorWiring(len(self.fingers))  # sim/action sensor-fault: broken sensors (wiring.py)
         self._reset_object("none", None)
         self._arm_idle()
         if scene.sim.default_object != "none":
@@ -142,6 +146,7 @@ class Hand:
         self._h = 0.0
         for f in self.fingers:
             f.clear_contact()
+        self._unload()
 
     def place(self, kind: str, distance_mm=None, trial_seed: int | None = None, scene_id: int = 0) -> None:
         """Put an object (or none) in the hand's reach; per-trial properties from trial_seed."""
@@ -226,6 +231,30 @@ class Hand:
         self._slip_v = 0.0
         for f in self.fingers:
             f.clear_contact()
+        self._unload()
+
+    def _unload(self) -> None:
+        if self.real:
+            for f in self.fingers:
+                f.load_n = 0.0
+
+    def _finger_load(self, a: float, b: float, c: float, load_total_n: float) -> None:
+        """The object's load on the fingers (realistic / harsh; docs/sim.md "Inertial load on the fingers").
+
+        The fingers point down at the object (the hand above it, arm.finger_load): the load the
+        pads carry by friction (m (g + a) while the object sticks, the kinetic mu N while it slides)
+        pulls each pad down, shared in proportion to the normal forces (friction ~ normal force).
+        On a finger bent towards the object that pull has a moment arm equal to the contact point's
+        lateral deflection L reach(theta), and opens the finger: in the torque balance it acts as a
+        contact force T_i L reach(theta) / contact_arm against the pressure's.
+        """
+        tot = a + b + c
+        for f, fi in zip(self.fingers, (a, b, c)):
+            if tot <= 0.0 or f.th_c == math.inf:
+                f.load_n = 0.0
+                continue
+            lever = f.m.length_mm * reach(f.theta * _DEG) / f.m.contact_arm_mm
+            f.load_n = load_total_n * fi / tot * lever
 
     # ------------------------------------------------------------ dynamics
     def _arm_accel(self) -> float:
@@ -376,7 +405,8 @@ class Hand:
                 self._drop()
                 return
             m = self.mass
-            excess = m * (self.scene.arm.g_m_s2 + acc) - self.mu * (a + b + c)
+            weight = m * (self.scene.arm.g_m_s2 + acc)
+            excess = weight - self.mu * (a + b + c)
             v = self._slip_v
             if excess > 0.0 or v > 0.0:
                 v += excess / m * self.dt
@@ -386,6 +416,12 @@ class Hand:
                 self.slip_mm += v * self.dt * 1000.0
                 if self.slip_mm > self.scene.arm.slip_drop_mm:
                     self._drop()
+                    return
+            if self.real and self.scene.arm.finger_load:
+                cap = self.mu * (a + b + c)  # friction carries at most mu N, either way (upwards: not a slip)
+                self._finger_load(a, b, c, cap if self._slip_v > 0.0 else max(-cap, min(weight, cap)))
+        elif self.real:
+            self._unload()  # on the table: the table carries the weight
 
     def _check_rest(self) -> None:
         """A repetition ends when the finger is back at rest; the next one gets a new scatter gain.
@@ -436,7 +472,7 @@ class Hand:
                 fsr.append(f.fsr_ratio(share, g(0.0, m.fsr_noise_counts) if m.fsr_noise_counts > 0.0 else 0.0))
                 # the board's pressure sensor sits on the valve manifold: it sees the line pressure
                 press.append(f.press_c.a_per_kpa * f.board_pressure_kpa() + f.press_c.b)
-            return tuple(flex), tuple(fsr), tuple(press)
+            return self.wiring.apply(tuple(flex), tuple(fsr), tuple(press))
         for f in self.fingers:
             m = f.m
             fc = f.flex_c
@@ -449,7 +485,7 @@ class Hand:
             rm = f.fsr_c.r_divider_ohm
             fsr.append(0.0 if rf == math.inf else rm / (rm + rf))
             press.append(f.press_c.a_per_kpa * f.board_pressure_kpa() + f.press_c.b)
-        return tuple(flex), tuple(fsr), tuple(press)
+        return self.wiring.apply(tuple(flex), tuple(fsr), tuple(press))
 
     def sensor_volts(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
         """`sensor_ratios` in volts (each circuit's v_cc; the pressure sensor at the FSR's supply)."""

@@ -106,7 +106,8 @@ def full_plan(args: AllConfig) -> list[tuple[str, dict]]:
         ("estimation-accuracy", {"distances": args.distances, "finger": args.finger}),
         ("step-response", {"reps": args.reps, "finger": args.finger}),
         ("contact-switch", {"finger": args.finger}),
-        ("safe-grasp", {"objects": args.objects, "forces": args.forces, "trials": args.trials}),
+        # beyond the paper: the adaptive grasp on the same cups after the fixed set-points (docs/decisions/0024)
+        ("safe-grasp", {"objects": args.objects, "forces": args.forces, "trials": args.trials, "policy": "both"}),
         ("hardness", {"finger": args.finger}),
     ]
 
