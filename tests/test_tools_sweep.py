@@ -44,3 +44,4 @@ def test_dead_time_delays_the_valve():
     assert f.duty == 0.0  # not yet at the valve
     lp.run(0.01)
     assert f.duty == pytest.approx(0.5)
+
