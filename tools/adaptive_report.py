@@ -15,20 +15,21 @@ import json
 import sys
 from pathlib import Path
 
+from softhand_services.supervisor import adaptive_tables as AT
 from softhand_services.supervisor import tables as T
 
 
 def block(adaptive_doc: dict, fixed_docs: list[dict]) -> str:
     ma = adaptive_doc["metrics"]
     fixed_rows = [r for d in fixed_docs for r in d["metrics"].get("table", [])]
-    v = T.adaptive_versus(ma["adaptive"], fixed_rows)
+    v = AT.adaptive_versus(ma["adaptive"], fixed_rows)
     o = ma.get("options", {})
     fo = [d["metrics"].get("options", {}) for d in fixed_docs]
     L = [f"Adaptive: {o.get('trials')} grasps per object, seed {adaptive_doc.get('seed')}, profile "
          f"{ma.get('sim_profile')}; fixed set-points "
          + ", ".join(f"{'/'.join(T.fmt_force(f) for f in x.get('forces', []))} N at {x.get('trials')} per cell, seed "
                      f"{d.get('seed')}" for x, d in zip(fo, fixed_docs)) + ".", "",
-         T.adaptive_markdown(ma["adaptive"]), "", T.adaptive_versus_markdown(v)]
+         AT.adaptive_markdown(ma["adaptive"]), "", AT.adaptive_versus_markdown(v)]
     return "\n".join(L)
 
 
@@ -43,9 +44,9 @@ def loop_block(adaptive_rows: list[dict], fixed_rows: list[list[dict]]) -> str:
     ad = loop_trials(adaptive_rows, "adaptive")
     fx = [t for rows in fixed_rows for t in loop_trials(rows, "force")]
     objs = list(dict.fromkeys(t.object for t in ad))
-    a = T.adaptive_rows(ad, objs)
-    v = T.adaptive_versus(a, T.outcome_table(fx, objs))
-    return "\n".join([T.adaptive_markdown(a), "", T.adaptive_versus_markdown(v)])
+    a = AT.adaptive_rows(ad, objs)
+    v = AT.adaptive_versus(a, T.outcome_table(fx, objs))
+    return "\n".join([AT.adaptive_markdown(a), "", AT.adaptive_versus_markdown(v)])
 
 
 def main(argv=None) -> int:
