@@ -42,7 +42,9 @@ def token_holders(session: zenoh.Session, keys: Keys, timeout_s: float = QUERY_T
     """Service name -> zids of the sessions that declared its `alive/<name>` token, from every admin space
     that answers (one query for all the hand's tokens)."""
     out: dict[str, set[str]] = {}
-    routers = {str(session.zid())}  # never a holder: this node, and every router (they relay tokens)
+    # never a holder: this node, and every router (they relay tokens; a peer's view can name a router that
+    # re-declared a client's token, e.g. right after it restarted and before its own admin space answers)
+    routers = {str(session.zid()), *(str(z) for z in session.info.routers_zid())}
     for reply in session.get(f"@/*/*/token/{keys.alive_all}", timeout=timeout_s):
         ok = reply.ok
         if ok is None:
