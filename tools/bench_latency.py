@@ -532,7 +532,7 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
     runs = []
     for rep in range(a.repeat):
         for name, env in variants:
-            d = tmp / f"{name}{rep}"
+            d = tmp / f"{name}{rep}-{rate}hz"
             d.mkdir()
             with env_set(env):
                 r = run_stack(rate, a.frames, a.warmup_s, a.zenoh_config, d, a.mode)

@@ -113,7 +113,7 @@ class RateLimitedLog:
 
 
 
-CALLBACKS_ENV = "SOFTHAND_CALLBACKS"  # `indirect`: every callback on zenoh-python's helper threads (benchmarks)
+CALLBACKS_ENV = "SOFTHAND_CALLBACKS"  # `direct`: control-path callbacks in Zenoh's receiving thread (benchmarks)
 
 
 class Node:
@@ -200,11 +200,12 @@ class Node:
         `callback(msg, sample)` with `pass_sample`); a bad payload, or one whose `finger`
         field names another finger than its key, is counted in `bad_msgs` and dropped here.
 
-        `direct`: run the callback in the Zenoh thread that received the sample. zenoh-python
-        otherwise hands every sample through a channel to a helper thread of its own, one more
-        thread to wake per message (docs/decisions/0022). Default: direct for the control path
-        (topics with real-time QoS), whose callbacks are short and never block; a slow callback
-        there would hold up the link it came on.
+        `direct`: run the callback in the Zenoh thread that received the sample instead of
+        zenoh-python's default, a helper thread fed through a channel. Measured side by side, the
+        direct call was no faster (zenoh-python then makes and drops a Python thread state per
+        sample, about what the hand-off costs; docs/decisions/0022), and a slow callback there
+        would hold up the link it came on: off by default. `SOFTHAND_CALLBACKS=direct` turns it
+        on for the control path (topics with real-time QoS), for comparisons.
         """
         if isinstance(key, Topic):
             dec = decoder(key, finger)
@@ -226,9 +227,7 @@ class Node:
 
     @staticmethod
     def _handler(fn: Callable, key: str | Topic, direct: bool | None):
-        if direct is None and os.environ.get(CALLBACKS_ENV, "").strip().lower() == "indirect":
-            direct = False  # benchmarks: zenoh-python's default everywhere, for the side-by-side
-        if direct is None:
+        if direct is None and os.environ.get(CALLBACKS_ENV, "").strip().lower() == "direct":
             topic = key if isinstance(key, Topic) else (TOPICS.of_key(key) or (None,))[0]
             direct = topic is not None and topic.qos.priority == "REAL_TIME"
         return zenoh.handlers.Callback(fn, indirect=not direct)
