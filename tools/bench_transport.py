@@ -15,8 +15,8 @@ variants alternate `--repeat` times, so a load drift hits all of them alike:
     client-unix   through a router over unix sockets
     peer-tls-shm  peer-tls with the payload in Zenoh shared memory (zenoh.shm, unstable API)
     peer-tcp-shm  peer-tcp with shared memory
-    peer-tls-indirect  peer-tls with zenoh-python's default callback threads (every other variant runs the
-                  callbacks in Zenoh's receiving thread, as the services' control path does)
+    peer-tls-direct  peer-tls with both callbacks in Zenoh's receiving thread (every other variant uses
+                  zenoh-python's default helper thread per subscriber, as the services do)
 
     .venv/bin/python tools/bench_transport.py --n 2000 --repeat 3
     .venv/bin/python tools/bench_transport.py --variants peer-tls,peer-unix --n 500 --repeat 1
@@ -39,20 +39,20 @@ from softhand import security
 PING, PONG = "softhand/hb/finger/1/duty", "softhand/hb/board/sensors"
 SEEN: dict[str, list] = {}  # per variant: what pong received, and how much of it in shared memory
 VARIANTS = ("peer-tls", "client-tls", "peer-tcp", "client-tcp", "peer-unix", "client-unix", "peer-tls-shm",
-            "peer-tcp-shm", "peer-tls-indirect")
+            "peer-tcp-shm", "peer-tls-direct")
 
 
 def parse(variant: str) -> tuple[str, str, bool, bool]:
-    """'peer-tls-shm' -> ('peer', 'tls', shm True, direct True)."""
+    """'peer-tls-shm' -> ('peer', 'tls', shm True, direct False)."""
     parts = variant.split("-")
     if variant not in VARIANTS:
         raise SystemExit(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
-    return parts[0], parts[1], "shm" in parts[2:], "indirect" not in parts[2:]
+    return parts[0], parts[1], "shm" in parts[2:], "direct" in parts[2:]
 
 
 def handler(fn, direct: bool):
-    """The callback in Zenoh's receiving thread (`direct`, as the services run the control path) or, zenoh-python's
-    default, handed through a channel to a helper thread."""
+    """zenoh-python's default, the callback handed through a channel to a helper thread (as the services run
+    theirs), or with `direct` in Zenoh's receiving thread."""
     import zenoh
 
     return zenoh.handlers.Callback(fn, indirect=not direct)
