@@ -58,8 +58,8 @@ class BoardIo:
         self.keepalive_ns = int(s.keepalive_ms * 1e6)
         self.unwrap = SeqUnwrapper()
         self._non_sensor_frames = 0  # STATUS/HELLO/... frames seen: SensorFrame.seq skips none of them
-        self.lat_sensor = LatencyStats()  # serial write - t_ns of the sensor frame the duty answers
-        self.lat_pub = LatencyStats()  # serial write - t_pub_ns (one bus hop)
+        self.lat_sensor = LatencyStats(1024)  # serial write - t_ns of the sensor frame the duty answers
+        self.lat_pub = LatencyStats(1024)  # serial write - t_pub_ns (one bus hop); 1024: sorted at every status
         # raw samples for tools/bench_latency.py (env SOFTHAND_LATENCY_LOG; None = off)
         self.lat_log = LatencyLog.from_env("", ("seq", "t_ns", "t_write_ns", "finger", "t_pub_ns", "t_recv_ns"))
         self.sens_log = LatencyLog.from_env(".sensors", ("seq", "t_ns", "t_put_ns"))

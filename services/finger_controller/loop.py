@@ -8,7 +8,11 @@ from collections import deque
 
 def percentile(values, q: float) -> float:
     """q in 0..100 of a sequence (nearest rank); nan when empty."""
-    v = sorted(values)
+    return percentile_sorted(sorted(values), q)
+
+
+def percentile_sorted(v, q: float) -> float:
+    """`percentile` of an already sorted sequence (several quantiles of one list: one sort)."""
     if not v:
         return float("nan")
     k = min(len(v) - 1, max(0, int(round(q / 100.0 * (len(v) - 1)))))
@@ -54,11 +58,12 @@ class DeadlineLoop:
 
     def jitter(self) -> dict:
         """Period jitter |period - nominal| and wake-up lateness, in ms (p50, p99, max)."""
-        dev = [abs(p - self.period) * 1e3 for p in self.periods]
-        late = [x * 1e3 for x in self.lateness]
+        per = self.period
+        dev = sorted([abs(p - per) * 1e3 for p in self.periods])  # one sort per list: this runs in the status
+        late = sorted([x * 1e3 for x in self.lateness])
         return {
-            "period_jitter_p50_ms": percentile(dev, 50), "period_jitter_p99_ms": percentile(dev, 99),
-            "period_jitter_max_ms": max(dev) if dev else float("nan"),
-            "lateness_p50_ms": percentile(late, 50), "lateness_p99_ms": percentile(late, 99),
+            "period_jitter_p50_ms": percentile_sorted(dev, 50), "period_jitter_p99_ms": percentile_sorted(dev, 99),
+            "period_jitter_max_ms": dev[-1] if dev else float("nan"),
+            "lateness_p50_ms": percentile_sorted(late, 50), "lateness_p99_ms": percentile_sorted(late, 99),
             "deadline_misses": self.misses, "ticks": self.ticks,
         }

@@ -29,7 +29,7 @@ from softhand.contract import CmdVerdict, ContractError, FingerCmd, FingerContro
 from softhand.control import CmdResult, FingerLogic, StepOut
 from softhand.topics import TOPICS
 
-from .loop import DeadlineLoop, percentile
+from .loop import DeadlineLoop, percentile_sorted
 
 log = logging.getLogger("finger-controller")
 
@@ -47,6 +47,9 @@ def _setting(cfg, name: str, default: str) -> str:
     return os.environ.get(f"SOFTHAND_CONTROL_{name.upper()}") or getattr(cfg.control, name, None) or default
 
 
+# the status's jitter and latency figures cover the last 1024 steps (17 s at 60 Hz): sorting 4096 of each
+# at every status took 1-3 % of a core per controller
+STATS_WINDOW = 1024
 WATCHDOG_MAX_HZ = 100.0  # state drive: the deadline loop's rate cap (it steps nothing while states flow)
 CONTROL_MAX_HZ = 100.0  # FingerControl rate cap: at 60 Hz every step, at 1 kHz every 10 ms (and on changes)
 CONTROL_MIN_PERIOD_S = 1.0 / CONTROL_MAX_HZ - 1e-4  # a 100 Hz loop's jitter must not halve it
@@ -65,7 +68,7 @@ class FingerController:
         self.last_step = -1e9
         self._ctl_key: tuple | None = None  # what the last FingerControl said (mode, contact, fault, ...)
         self._ctl_t = -1e9
-        self.latency_ms: deque[float] = deque(maxlen=2048)  # sensor frame t_ns -> duty t_pub_ns
+        self.latency_ms: deque[float] = deque(maxlen=STATS_WINDOW)  # sensor frame t_ns -> duty t_pub_ns
         self.pub_duty = node.publisher(TOPICS.finger_duty, finger=finger)
         self.pub_control = node.publisher(TOPICS.finger_control, finger=finger)
         self.sub_cmd = node.subscribe(TOPICS.finger_cmd, self._on_cmd, finger=finger)
@@ -82,7 +85,7 @@ class FingerController:
         # state drive: the loop is only the watchdog (stale state, keep-alive, status), so above
         # WATCHDOG_MAX_HZ it does not wake at control_hz and compete with the states for the CPU
         hz = cfg.rates.control_hz if self.drive != Drive.STATE else min(cfg.rates.control_hz, WATCHDOG_MAX_HZ)
-        self.loop = DeadlineLoop(hz)
+        self.loop = DeadlineLoop(hz, window=STATS_WINDOW)
         self.gc_watch: realtime.GcWatch | None = None
         node.info.update({"finger": finger, "drive": drive, "transfer": transfer,
                           "control_hz": cfg.rates.control_hz, "kp": self.logic.pi.kp, "ki": self.logic.pi.ki,
@@ -197,14 +200,14 @@ class FingerController:
                 "cmds_accepted": lg.counters["cmds_accepted"], "cmds_rejected": lg.counters["cmds_rejected"],
                 "stale_vents": lg.counters["stale_vents"], "faults": lg.counters["faults"],
                 "hard_limit_trips": lg.counters["hard_limit_trips"], **lg.guard.counters})
-        lat = list(self.latency_ms)
+        lat = sorted(self.latency_ms)
         self.node.info.update({
             "mode": lg.mode, "target_n": lg.target_n, "duty_pct": lg.duty_pct, "fault": lg.fault,
             "kp": lg.pi.kp, "ki": lg.pi.ki,
             "jitter_p99_ms": round(j["period_jitter_p99_ms"], 4) if j["ticks"] > 2 else -1.0,
             "lateness_p99_ms": round(j["lateness_p99_ms"], 4) if j["ticks"] > 2 else -1.0,
-            "latency_p50_ms": round(percentile(lat, 50), 4) if lat else -1.0,
-            "latency_p99_ms": round(percentile(lat, 99), 4) if lat else -1.0})
+            "latency_p50_ms": round(percentile_sorted(lat, 50), 4) if lat else -1.0,
+            "latency_p99_ms": round(percentile_sorted(lat, 99), 4) if lat else -1.0})
         if self.gc_watch is not None:
             self.node.info.update(self.gc_watch.info())
         self.node.state = "fault" if lg.fault else "running"
