@@ -69,7 +69,8 @@ class FingerController:
         self._ctl_key: tuple | None = None  # what the last FingerControl said (mode, contact, fault, ...)
         self._ctl_t = -1e9
         self.latency_ms: deque[float] = deque(maxlen=STATS_WINDOW)  # sensor frame t_ns -> duty t_pub_ns
-        self.pub_duty = node.publisher(TOPICS.finger_duty, finger=finger)
+        # stamped with this session's id: board-io applies a finger's duty only from its token holder (0015)
+        self.pub_duty = node.publisher(TOPICS.finger_duty, finger=finger).stamp_source()
         self.pub_control = node.publisher(TOPICS.finger_control, finger=finger)
         self.sub_cmd = node.subscribe(TOPICS.finger_cmd, self._on_cmd, finger=finger)
         # the same command as a query: the client gets this command's own verdict (docs/bus.md CmdVerdict)
@@ -199,7 +200,8 @@ class FingerController:
                 "steps": self.steps, "deadline_misses": self.loop.misses, "ticks": self.loop.ticks,
                 "cmds_accepted": lg.counters["cmds_accepted"], "cmds_rejected": lg.counters["cmds_rejected"],
                 "stale_vents": lg.counters["stale_vents"], "faults": lg.counters["faults"],
-                "hard_limit_trips": lg.counters["hard_limit_trips"], **lg.guard.counters})
+                "hard_limit_trips": lg.counters["hard_limit_trips"],
+                "gains_out_of_bounds": lg.counters["gains_out_of_bounds"], **lg.guard.counters})
         lat = sorted(self.latency_ms)
         self.node.info.update({
             "mode": lg.mode, "target_n": lg.target_n, "duty_pct": lg.duty_pct, "fault": lg.fault,

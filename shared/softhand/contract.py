@@ -35,7 +35,7 @@ __all__ = [
     "ALL_MESSAGES", "FINGERS", "MAX_PAYLOAD_BYTES", "N_FINGERS", "SCHEMA_VERSION", "BoardStatus",
     "CalibrationModel", "ContractError", "F", "FingerCmd", "FingerControl", "FingerDuty", "FingerState",
     "Keys", "LAWS", "Law", "LinkState", "Message", "Mode", "ObjectKind", "SensorFrame", "ServiceStatus", "SimAction",
-    "SimActionKind", "SimScene", "SimTruth", "unpack",
+    "SimActionKind", "SimScene", "SimTruth", "SensorKind", "SensorFaultKind", "SENSORS", "SENSOR_FAULTS", "unpack",
 ]
 
 N_FINGERS = 3
@@ -72,6 +72,24 @@ class SimActionKind(StrEnum):
     LIFT_SHAKE = "lift-shake"
     LOWER = "lower"
     RELEASE_OBJECT = "release-object"
+    SENSOR_FAULT = "sensor-fault"  # break a sensor's wiring (tests of the plausibility checks, issue 15)
+
+
+class SensorKind(StrEnum):
+    """A finger's sensors (sim/action sensor-fault)."""
+
+    FSR = "fsr"
+    FLEX = "flex"
+    PRESSURE = "pressure"
+
+
+class SensorFaultKind(StrEnum):
+    """open: wire off; short: sensor bridged; stuck: the reading frozen; clear: intact again."""
+
+    OPEN = "open"
+    SHORT = "short"
+    STUCK = "stuck"
+    CLEAR = "clear"
 
 
 # the string tuples older code reads
@@ -79,6 +97,8 @@ MODES = tuple(m.value for m in Mode)
 LINK_STATES = tuple(m.value for m in LinkState)
 OBJECTS = tuple(m.value for m in ObjectKind)
 SIM_ACTIONS = tuple(m.value for m in SimActionKind)
+SENSORS = tuple(m.value for m in SensorKind)
+SENSOR_FAULTS = tuple(m.value for m in SensorFaultKind)
 
 
 class Law(StrEnum):
@@ -98,6 +118,23 @@ class Law(StrEnum):
 
 
 LAWS = tuple(x.value for x in Law)
+
+
+class ModelFamily(StrEnum):
+    """Internal-force model families (docs/decisions/0023): the paper's polynomial and its extensions.
+
+    `paper`: F_c = F_m - P(bend). `branches`: a loading and an unloading polynomial, picked by the
+    bend's direction of travel (a play of `branch_deadband_deg`). `conductance*`: the same, subtracted
+    in the FSR's conductance domain F^beta (two contacts on one strip add conductances, not forces).
+    """
+
+    PAPER = "paper"
+    BRANCHES = "branches"
+    CONDUCTANCE = "conductance"
+    CONDUCTANCE_BRANCHES = "conductance-branches"
+
+
+MODEL_FAMILIES = tuple(x.value for x in ModelFamily)
 
 
 # ------------------------------------------------------------------- keys
@@ -233,6 +270,13 @@ class BoardStatus(Message):
                     "1: board-io holds the finger vented (after a stale duty, a board watchdog vent or trip, a "
                     "reconnect) until its controller sends duty 0"] = field(default_factory=lambda: [0] * N_FINGERS)
     duty_rejected: Annotated[Count, "non-zero duties answered with 0 because the finger was held"] = 0
+    # issue 15: one writer per finger, and the pressure input checked by board-io
+    writer_rejected: Annotated[Count, "duties never applied: not from the session that holds the finger's "
+                                      "`alive/finger-controller-<i>` token, or not newer than its last (a replay)"] = 0
+    sensor_fault: Annotated[list[int], Range(0, 1), Length(N_FINGERS),
+                            "1: board-io latched a sensor fault (pressure input open or frozen) and vents the "
+                            "finger until `reset`"] = field(default_factory=lambda: [0] * N_FINGERS)
+    sensor_fault_reason: Annotated[Text, "the newest latched sensor fault, `finger <i>: <reason>`"] = ""
 
 
 @message
@@ -250,6 +294,12 @@ class FingerState(Message):
     contact: Annotated[bool, "contact flag (with hysteresis)"]
     saturated: Annotated[bool, "the FSR reading is at its top of range"] = False
     model_degree: Annotated[int, Range(-1, 32), "degree of the internal-force model; -1 = no model"] = -1
+    # contact quality (issue 19, softhand.slip): incipient slip at a steady drive
+    slip: Annotated[bool, "incipient slip: the contact force fell fast (or the bend moved) while the chamber "
+                          "pressure did not fall; held 0.25 s after the last detection"] = False
+    slip_rate_n_s: Annotated[float, Range(-1e4, 1e4), Unit("N/s"),
+                             "the contact force's drop rate over the last 0.1 s (least squares; > 0 falling)"] = 0.0
+    slip_events: Annotated[Count, "slip episodes of this finger since the estimator started"] = 0
 
 
 @message
@@ -345,6 +395,31 @@ class CalibrationModel(Message):
     bend_max_deg: Annotated[AngleDeg, "bend range of the data (upper, >= bend_min_deg)"]
     created_ns: Annotated[TimeNs, "when fitted"]
     source: Annotated[Text, "what data it was fitted from"] = ""
+    # issue 19 / decision 0023; absent (nil) in files written before: the paper's polynomial, no correction
+    family: Annotated[ModelFamily | None, "model family (docs/decisions/0023); nil: `paper`"] = None
+    coeffs_unloading: Annotated[list[float] | None, Range(-1e9, 1e9), MaxLen(17),
+                                "`*branches` families: the unloading branch's coefficients (same degree)"] = None
+    branch_deadband_deg: Annotated[float | None, Range(0.0, 90.0), Unit("degree"),
+                                   "play of the branch selector: the bend must travel this far to switch"] = None
+    fsr_exponent: Annotated[float | None, Range(0.1, 1.0),
+                            "domain exponent beta: the polynomial is of F^beta; nil: 1 (force, the paper)"] = None
+    gain: Annotated[float | None, Range(0.01, 100.0), "per-part gain from `calibrate --scale`; nil: 1"] = None
+    offset_n: Annotated[ForceN | None, "per-part offset from `calibrate --scale` (pre-load), in contact; nil: 0"] = None
+    internal_gain: Annotated[float | None, Range(-10.0, 10.0),
+                             "share of F_i added back in contact (strip flattened by the load), --scale; nil: 0"] = None
+    creep_per_decade: Annotated[float | None, Range(0.0, 1.0),
+                                "FSR creep: reading / (1 + c log10(1 + load time in s)), --scale; nil: 0"] = None
+    fsr_hyst: Annotated[float | None, Range(0.0, 1.0),
+                        "FSR over-reading on the unloading branch: raw / (1 + a u), --scale; nil: 0"] = None
+    fsr_hyst_span: Annotated[float | None, Range(0.001, 10.0),
+                             "fall of ln F_m that crosses fully to the unloading branch; nil: none"] = None
+    held_out_rms_n: Annotated[float | None, Range(0.0, 1e6), Unit("N"),
+                              "held-out RMS error the family was chosen by; nil: not computed"] = None
+    scale_n: Annotated[int | None, Range(0, 2**31), "reference (scale) readings behind the correction; nil: 0"] = None
+
+    @property
+    def family_name(self) -> str:
+        return str(self.family or ModelFamily.PAPER.value)
 
     def _post_validate(self) -> None:
         if len(self.coeffs) != self.degree + 1:
@@ -352,6 +427,15 @@ class CalibrationModel(Message):
                                 f"got {len(self.coeffs)}")
         if self.bend_max_deg < self.bend_min_deg:
             raise ContractError("bend_max_deg below bend_min_deg")
+        fam = self.family_name
+        branched = fam in (ModelFamily.BRANCHES, ModelFamily.CONDUCTANCE_BRANCHES)
+        if branched != (self.coeffs_unloading is not None):
+            raise ContractError(f"coeffs_unloading: family {fam} "
+                                f"{'needs' if branched else 'takes no'} unloading coefficients")
+        if self.coeffs_unloading is not None and len(self.coeffs_unloading) != self.degree + 1:
+            raise ContractError(f"coeffs_unloading: degree {self.degree} needs {self.degree + 1} coefficients")
+        if fam in (ModelFamily.PAPER, ModelFamily.BRANCHES) and self.fsr_exponent not in (None, 1.0):
+            raise ContractError(f"fsr_exponent: family {fam} works on force (1.0), got {self.fsr_exponent}")
 
 
 @message
@@ -399,12 +483,27 @@ class SimScene(Message):
 
 @message
 class SimAction(Message):
-    """sim/action: move the simulated arm: lift 30 cm and shake, lower, or drop the object."""
+    """sim/action: move the simulated arm (lift 30 cm and shake, lower, drop the object), or break a sensor."""
 
-    action: Annotated[SimActionKind, "move the simulated arm"]
+    action: Annotated[SimActionKind, "move the simulated arm, or `sensor-fault`"]
     height_m: Annotated[float, Range(0.0, 2.0), Unit("m"), "lift height"] = 0.3
     shake_s: Annotated[float, Range(0.0, 60.0), Unit("s"), "how long to shake"] = 2.0
     seed: Annotated[Count, "shake pattern seed"] = 0
+    # sensor-fault (issue 15): what the board reads from a broken sensor (services/sim_board/wiring.py)
+    finger: Annotated[int, Range(0, N_FINGERS), "sensor-fault: the finger (1..3); 0 with other actions"] = 0
+    sensor: Annotated[SensorKind | None, "sensor-fault: which sensor; absent with `clear`: all of the finger's"] = None
+    fault: Annotated[SensorFaultKind | None, "sensor-fault: `open`, `short`, `stuck`, or `clear` (latched "
+                                             "faults stay latched: `reset` the finger too)"] = None
+
+    def _post_validate(self) -> None:
+        if self.action != "sensor-fault":
+            return
+        if not 1 <= self.finger <= N_FINGERS:
+            raise ContractError(f"sensor-fault needs finger 1..{N_FINGERS}, not {self.finger}")
+        if self.fault is None:
+            raise ContractError("sensor-fault needs fault (open, short, stuck or clear)")
+        if self.sensor is None and self.fault != "clear":
+            raise ContractError(f"sensor-fault {self.fault} needs sensor (fsr, flex or pressure)")
 
 
 @message

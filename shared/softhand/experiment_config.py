@@ -36,6 +36,7 @@ PAPER_OBJECTS = ("plastic-cup", "paper-cup", "eggshell")
 PAPER_TRIALS = 10
 SAFE_GRASP_OBJECTS = ("plastic-cup", "paper-cup", "eggshell", "spray-can", "woolly-hat")
 BASELINES = ("none", "matched", "fixed", "both")
+POLICIES = ("fixed", "adaptive", "both")  # safe-grasp: the set-points, the adaptive grasp (decision 0024), both
 ESTIMATION_DISTANCES_MM = (20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 55.0)  # finger 3: bend ~25-80 deg at contact
 RIGID_SLOPE_N_PER_DEG = 0.5  # hardness: rigid at or above this stiffness (docs/experiments.md)
 HARDNESS_RAMP_MAX_PCT = 70.0
@@ -195,6 +196,8 @@ class CalibrationConfig(ExperimentConfig):
     pressure_kpa: float = opt(60.0, "peak chamber pressure of each ramp", unit="kPa")
     from_data: str | None = opt(None, "refit offline from a CSV of finger,bend_deg,force_measured_n (no hand)",
                                 metavar="CSV")
+    scale: bool = opt(False, "then press each finger on the (simulated or real) scale at a few forces: per-part"
+                             " gain, and the model family chosen on held-out scale error (docs/estimation.md)")
 
 
 @ExperimentConfig.register("estimation-accuracy", module="estimation_accuracy",
@@ -244,6 +247,9 @@ class SafeGraspConfig(ExperimentConfig):
     preshape_pct: float = opt(PRESHAPE_PCT, "duty the approach ramp starts from", unit="%", metavar="PCT")
     kp: float | None = opt(None, "proportional gain override on top of --gains, duty-% per N", metavar="PCT_PER_N")
     ki: float | None = opt(None, "integral gain override on top of --gains, duty-% per N*s", metavar="PCT_PER_NS")
+    policy: str = opt("fixed", "fixed set-points; adaptive: one grasp that finds the force, --trials per object "
+                               "(docs/decisions/0024); both: the set-points, then the adaptive grasp on the same cups",
+                      choices=POLICIES)
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -102,11 +102,12 @@ def root_dir(args: ExperimentConfig, prefix: str) -> Path:
 def full_plan(args: AllConfig) -> list[tuple[str, dict]]:
     """(experiment, overrides) at the paper's sizes (None: the experiment's own paper default)."""
     return [
-        ("calibration", {"reps": args.reps}),
+        ("calibration", {"reps": args.reps, "scale": bool(args.sim)}),  # the sim: per-part gains (decision 0023)
         ("estimation-accuracy", {"distances": args.distances, "finger": args.finger}),
         ("step-response", {"reps": args.reps, "finger": args.finger}),
         ("contact-switch", {"finger": args.finger}),
-        ("safe-grasp", {"objects": args.objects, "forces": args.forces, "trials": args.trials}),
+        # beyond the paper: the adaptive grasp on the same cups after the fixed set-points (docs/decisions/0024)
+        ("safe-grasp", {"objects": args.objects, "forces": args.forces, "trials": args.trials, "policy": "both"}),
         ("hardness", {"finger": args.finger}),
     ]
 
