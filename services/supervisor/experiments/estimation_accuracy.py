@@ -221,7 +221,7 @@ def run(sup: Supervisor, results, args: EstimationAccuracyConfig) -> None:
         m["single_error_max_n"] = float(np.max(np.abs(allsingle))) if allsingle.size else None
         m["single_error_p95_n"] = float(np.percentile(np.abs(allsingle), 95)) if allsingle.size else None
         m["bend_range_deg"] = [min(r["bend_deg"] for r in rows), max(r["bend_deg"] for r in rows)]
-        compare_models(sup, results, finger, holds)
+        compare_models(sup, results, finger, holds, rows)
         results.plot(plots.estimation(rows), "estimation-accuracy")
         results.csv("estimation-accuracy", ("distance_mm", "bend_deg", "reference_n", "estimate_n", "error_n"),
                     [(r["distance_mm"], r["bend_deg"], r["reference_n"], r["estimate_n"], r["error_n"]) for r in rows])
@@ -302,9 +302,13 @@ def hold_errors(cfg, finger: int, model, cap, operator_reading=None) -> np.ndarr
     return r["force_contact_n"][inside] - scale_at
 
 
-def compare_models(sup, results, finger: int, holds: list) -> None:
+def compare_models(sup, results, finger: int, holds: list, rows: list | None = None) -> None:
     """metrics.models.<name>.single_error_{max,rms}_n for every model on the same raw readings, and
-    metrics.model_chosen (the family installed in the estimator, which the live estimates used)."""
+    metrics.model_chosen (the family installed in the estimator, which the live estimates used).
+
+    `steady_*`: the same over the holds whose scale stayed within DRIFT_WARN_N of the reference
+    (on a loaded machine a hold can sag while the finger re-arms: those readings time the filter's
+    lag against a moving scale more than they test a model)."""
     m = results.metrics
     cands, installed = model_files(sup.cfg, finger)
     if installed is None:
@@ -316,17 +320,25 @@ def compare_models(sup, results, finger: int, holds: list) -> None:
     models = dict(cands)
     if chosen not in models or models[chosen].created_ns != installed.created_ns:
         models[chosen] = installed  # the installed model is what the live estimates used
+    drift = {r["distance_mm"]: abs(r["reference_drift_n"]) for r in rows or []}
+    steady = [abs(drift.get(d, 0.0)) <= DRIFT_WARN_N for d, _cap, _op in holds]
+    m["steady_distances_mm"] = [d for (d, _c, _o), ok in zip(holds, steady) if ok]
     out = {}
     for name, model in models.items():
         errs = [hold_errors(sup.cfg, finger, model, cap, op) for _d, cap, op in holds]
         e = np.concatenate(errs) if errs else np.zeros(0)
         if not e.size:
             continue
+        es = [x for x, ok in zip(errs, steady) if ok and x.size]
+        es = np.concatenate(es) if es else np.zeros(0)
         out[name] = {"single_error_max_n": float(np.max(np.abs(e))), "single_error_rms_n": float(np.sqrt(np.mean(e ** 2))),
                      "single_error_p95_n": float(np.percentile(np.abs(e), 95)), "n": int(e.size),
                      "mean_error_n": float(np.mean(e)), "degree": int(model.degree),
                      "gain": float(model.gain or 1.0), "scale_n": int(model.scale_n or 0),
-                     "per_distance_rms_n": [float(np.sqrt(np.mean(x ** 2))) if x.size else None for x in errs]}
+                     "per_distance_rms_n": [float(np.sqrt(np.mean(x ** 2))) if x.size else None for x in errs],
+                     "steady_single_error_max_n": float(np.max(np.abs(es))) if es.size else None,
+                     "steady_single_error_rms_n": float(np.sqrt(np.mean(es ** 2))) if es.size else None,
+                     "steady_n": int(es.size)}
     m["models"] = out
     paper, chosen = out.get("paper"), out.get(m["model_chosen"])
     if paper and chosen:
@@ -349,14 +361,19 @@ def models_markdown(m: dict) -> str:
         return ""
     chosen = m.get("model_chosen")
     paper = models.get("paper")
-    L = ["| model | single RMS (N) | single max (N) | p95 (N) | mean (N) | RMS / paper | readings |",
-         "|---|---|---|---|---|---|---|"]
+    fmt = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
+    L = ["| model | single RMS (N) | single max (N) | p95 (N) | mean (N) | RMS / paper | readings | "
+         "steady holds: RMS (N) | max (N) | readings |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
     for name in sorted(models, key=lambda k: (k != "paper", k)):
         v = models[name]
         ratio = v["single_error_rms_n"] / paper["single_error_rms_n"] if paper else float("nan")
         L.append(f"| {name}{' (chosen)' if name == chosen else ''} | {v['single_error_rms_n']:.3f} | "
                  f"{v['single_error_max_n']:.3f} | {v['single_error_p95_n']:.3f} | {v['mean_error_n']:+.3f} | "
-                 f"{ratio:.2f} | {v['n']} |")
+                 f"{ratio:.2f} | {v['n']} | {fmt(v.get('steady_single_error_rms_n'))} | "
+                 f"{fmt(v.get('steady_single_error_max_n'))} | {v.get('steady_n', '-')} |")
+    L += ["", f"Steady holds: the distances whose scale stayed within {DRIFT_WARN_N:g} N of the reference "
+              f"({', '.join(f'{d:g}' for d in m.get('steady_distances_mm') or []) or 'none'} mm)."]
     if "model_target_met" in m:
         c = models[chosen]
         L += ["", f"Target (issue 19): chosen max <= {TARGET_MAX_N:g} N and RMS <= {TARGET_RMS_RATIO:g} x paper: "
