@@ -201,6 +201,7 @@ class RealFinger:
         self.scatter = 1.0
         self.at_rest = True
         self.m_in = 0.0  # supply draw of the last step, kg/s
+        self.load_n = 0.0  # the object's load on this finger, as an opening contact force (Hand._finger_load)
         # sensor states
         self.fsr_load = 0.0
         self.fsr_u = 0.0  # 0 = loading branch, 1 = unloading branch
@@ -217,9 +218,23 @@ class RealFinger:
         self.th_c0 = self.th_c
 
     def shift(self, y_mm: float) -> None:
-        """The object moved y_mm nearer to this finger: contact comes earlier (linearised reach)."""
+        """The object moved y_mm nearer to this finger: contact comes earlier (linearised reach).
+
+        The contact force follows at once (the bend is the same; the indentation changed)."""
         if self.th_c != math.inf:
             self.th_c = self.th_c0 - y_mm / self.mm_per_deg
+            x = self.theta - self.th_c
+            self.in_contact = x > 0.0
+            self.force = self.ka * x + self.kb * x * x if x > 0.0 else 0.0
+
+    def force_at(self, y_mm: float) -> tuple[float, float]:
+        """(contact force N, d force / d y_mm) were the object y_mm nearer, at the present bend."""
+        if self.th_c == math.inf:
+            return 0.0, 0.0
+        x = self.theta - self.th_c0 + y_mm / self.mm_per_deg
+        if x <= 0.0:
+            return 0.0, 0.0
+        return self.ka * x + self.kb * x * x, (self.ka + 2.0 * self.kb * x) / self.mm_per_deg
 
     def set_duty(self, duty_frac: float) -> None:
         self.duty = self.pwm.set_duty(duty_frac)
@@ -256,6 +271,7 @@ class RealFinger:
         kp, b_dt, p0, thm = self.k_p, self.b / dt, self.p0, self.th_max
         pe = self.p_eff + self.creep_c * self.z_creep
         thc, ka, kb = self.th_c, self.ka, self.kb
+        load = self.load_n if thc != math.inf else 0.0
         hi = thm * (1.0 - 1e-9)
         th = th0
         for _ in range(30):
@@ -264,7 +280,7 @@ class RealFinger:
                 fo, dfo = ka * x + kb * x * x, ka + 2.0 * kb * x
             else:
                 fo, dfo = 0.0, 0.0
-            g = kp * (pe + p0 * math.log(1.0 - th / thm)) - fo - b_dt * (th - th0)
+            g = kp * (pe + p0 * math.log(1.0 - th / thm)) - fo - load - b_dt * (th - th0)
             dg = -kp * p0 / (thm - th) - dfo - b_dt
             step = g / dg
             th_new = th - step

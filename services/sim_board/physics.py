@@ -9,6 +9,7 @@ Public API (stable; the firmware-in-the-loop board and the sim-board use only th
     hand = Hand(scene, hand_cfg.fingers, seed=1, physics_hz=1000.0)   # dt = 1 / physics_hz
     hand.place(kind, distance_mm=None, trial_seed=None, scene_id=0)   # an object, or "none"
     hand.action("lift-shake" | "lower" | "release-object", height_m, shake_s, seed)
+    hand.wiring.set(finger, "fsr" | "flex" | "pressure", "open" | "short" | "stuck" | "clear")  # broken sensors
     hand.set_duty([d1, d2, d3])        # valve duty %, through the firmware's PWM (1/256 steps)
     hand.step()                        # one dt with the duties above ...
     hand.step(coil_on=(b1, b2, b3))    # ... or with the valve coils' pin states (bool, or the
@@ -36,15 +37,13 @@ import numpy as np
 from softhand import sensors
 
 from . import components as C
-from .fingers import Finger, RealFinger, contact_bend_deg, reach, reach_slope
+from .balance import share_load, solve_balance
+from .fingers import _DEG, Finger, RealFinger, contact_bend_deg, reach, reach_slope  # noqa: F401 (re-exported)
 from .scene import ObjectModel, Scene
-
-__all__ = ["BALANCE_MAX_MM", "BALANCE_STIFFNESS_N_PER_MM", "REST_DEG", "SCALE_RESOLUTION_KG", "Finger", "Hand",
-           "RealFinger", "contact_bend_deg", "reach", "reach_slope"]
+from .wiring import SensorWiring
 
 _TWO_PI = 2.0 * math.pi
-BALANCE_STIFFNESS_N_PER_MM = 0.3  # three fingers' contact compliance in parallel (order of magnitude)
-BALANCE_MAX_MM = 30.0
+BALANCE_MAX_MM = 30.0  # the object never slides further than this from where it was placed
 SCALE_RESOLUTION_KG = 0.001  # the estimation-accuracy reference: a kitchen scale reading in grams
 REST_DEG = 1.0  # a finger below this bend is at rest (between repetitions)
 
@@ -83,6 +82,7 @@ class Hand:
             f.scatter = 1.0 + f.m.scatter_pct / 100.0 * self._rng_phys.gauss(0.0, 1.0)
             f.at_rest = True
         self.scene_id = 0
+        self.wiring = SensorWiring(len(self.fingers))  # sim/action sensor-fault: broken sensors (wiring.py)
         self._reset_object("none", None)
         self._arm_idle()
         if scene.sim.default_object != "none":
@@ -111,6 +111,7 @@ class Hand:
         self._h = 0.0
         for f in self.fingers:
             f.clear_contact()
+        self._unload()
 
     def place(self, kind: str, distance_mm=None, trial_seed: int | None = None, scene_id: int = 0) -> None:
         """Put an object (or none) in the hand's reach; per-trial properties from trial_seed."""
@@ -195,6 +196,12 @@ class Hand:
         self._slip_v = 0.0
         for f in self.fingers:
             f.clear_contact()
+        self._unload()
+
+    def _unload(self) -> None:
+        if self.real:
+            for f in self.fingers:
+                f.load_n = 0.0
 
     # ------------------------------------------------------------ dynamics
     def _arm_accel(self) -> float:
@@ -285,27 +292,38 @@ class Hand:
     def _balance(self) -> None:
         """The object slides across (towards finger 3 is +y) until F1 + F2 and F3 balance.
 
-        On the table, friction mu m g holds it against a small imbalance; lifted, nothing does.
-        Quasi-static relaxation: each step moves it a tenth of the way that the fingers' own
-        compliance (about 0.1 N/mm each) would need.
+        On the table, friction mu m g holds it against a small imbalance (it slides until the
+        imbalance is down to mu m g); lifted, nothing does. The object is light (a few grams
+        between contacts of up to ~60 N/mm: its own resonance is far above the 1 kHz step), so
+        it is quasi-static: each step it moves to where the forces balance with the fingers'
+        bends as they are, found by a bracketed Newton search (the imbalance falls monotonically
+        with y). The first version moved it a fixed tenth of a 0.3 N/mm guess each step: on a
+        stiff object (the eggshell, 20 N/mm) that step overshoots and diverges once the table's
+        friction is gone (docs/sim.md, "Object balance").
         """
         f1, f2, f3 = self.f1, self.f2, self.f3
         if not (f1.in_contact or f2.in_contact or f3.in_contact):
             return
+        y0 = self._y_mm
         net = f1.force + f2.force - f3.force
         hold = 0.0 if self.lifted else self.mu * self.mass * self.scene.arm.g_m_s2
-        if net > hold:
-            net -= hold
-        elif net < -hold:
-            net += hold
-        else:
+        if -hold <= net <= hold:
             return
-        y = self._y_mm + 0.1 * net / BALANCE_STIFFNESS_N_PER_MM
-        y = max(-BALANCE_MAX_MM, min(BALANCE_MAX_MM, y))
+        goal = hold if net > 0.0 else -hold
+        y = solve_balance(self._net_at, y0, goal, BALANCE_MAX_MM)
+        if y == y0:
+            return
         self._y_mm = y
         f3.shift(y)
         f1.shift(-y)
         f2.shift(-y)
+
+    def _net_at(self, y_mm: float) -> tuple[float, float]:
+        """(F1 + F2 - F3, its derivative per mm) with the object at y_mm and the bends as they are."""
+        a, da = self.f1.force_at(-y_mm)
+        b, db = self.f2.force_at(-y_mm)
+        c, dc = self.f3.force_at(y_mm)
+        return a + b - c, -da - db - dc
 
     def _objects_step(self) -> None:
         """Squeeze, yield and break, lift, shake and slip (the same for every profile)."""
@@ -334,7 +352,8 @@ class Hand:
                 self._drop()
                 return
             m = self.mass
-            excess = m * (self.scene.arm.g_m_s2 + acc) - self.mu * (a + b + c)
+            weight = m * (self.scene.arm.g_m_s2 + acc)
+            excess = weight - self.mu * (a + b + c)
             v = self._slip_v
             if excess > 0.0 or v > 0.0:
                 v += excess / m * self.dt
@@ -344,6 +363,12 @@ class Hand:
                 self.slip_mm += v * self.dt * 1000.0
                 if self.slip_mm > self.scene.arm.slip_drop_mm:
                     self._drop()
+                    return
+            if self.real and self.scene.arm.finger_load:
+                cap = self.mu * (a + b + c)  # friction carries at most mu N, either way (upwards: not a slip)
+                share_load(self.fingers, (a, b, c), cap if self._slip_v > 0.0 else max(-cap, min(weight, cap)))
+        elif self.real:
+            self._unload()  # on the table: the table carries the weight
 
     def _check_rest(self) -> None:
         """A repetition ends when the finger is back at rest; the next one gets a new scatter gain.
@@ -394,7 +419,7 @@ class Hand:
                 fsr.append(f.fsr_ratio(share, g(0.0, m.fsr_noise_counts) if m.fsr_noise_counts > 0.0 else 0.0))
                 # the board's pressure sensor sits on the valve manifold: it sees the line pressure
                 press.append(f.press_c.a_per_kpa * f.board_pressure_kpa() + f.press_c.b)
-            return tuple(flex), tuple(fsr), tuple(press)
+            return self.wiring.apply(tuple(flex), tuple(fsr), tuple(press))
         for f in self.fingers:
             m = f.m
             fc = f.flex_c
@@ -407,7 +432,7 @@ class Hand:
             rm = f.fsr_c.r_divider_ohm
             fsr.append(0.0 if rf == math.inf else rm / (rm + rf))
             press.append(f.press_c.a_per_kpa * f.board_pressure_kpa() + f.press_c.b)
-        return tuple(flex), tuple(fsr), tuple(press)
+        return self.wiring.apply(tuple(flex), tuple(fsr), tuple(press))
 
     def sensor_volts(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
         """`sensor_ratios` in volts (each circuit's v_cc; the pressure sensor at the FSR's supply)."""

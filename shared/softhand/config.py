@@ -112,6 +112,10 @@ class LimitsSection:
     # bend and FSR exactly unchanged this long while the duty moves >= 5 %: latched fault. 0 = off (the default
     # until every synthetic test feed carries sensor noise; real and simulated sensors always do)
     frozen_s: float = _f(0.0, 0.0, 600.0)
+    # gains a FingerCmd may set (the profile's own gains are the config's): in duty-% per N and per N*s, i.e.
+    # the law's units times its duty-% per unit (counts 100/255, fraction 100), so one bound fits every law
+    max_cmd_kp_pct_per_n: float = _f(100.0, 0.0, 1e4)
+    max_cmd_ki_pct_per_n_s: float = _f(1000.0, 0.0, 1e5)
 
 
 @dataclass
@@ -232,6 +236,18 @@ class SimSection:
 
 
 @dataclass
+class RealtimeSection:
+    """Scheduling of the hot-path services (board-io, force-estimator, finger-controllers; softhand.realtime)."""
+
+    # SCHED_FIFO priority where the OS permits it (CAP_SYS_NICE; refused: normal priority, said in the status);
+    # 0 = the ordinary scheduler. 10: above every ordinary process, below the kernel's own real-time threads
+    priority: int = _f(10, 0, 99)
+    nice: int = _f(0, -20, 19)  # with priority 0: the ordinary scheduler's nice value (below 0 needs CAP_SYS_NICE)
+    cpus: str = _f("")  # CPU list for them, e.g. "1" or "0-1"; "" = any CPU
+    gc_freeze: bool = _f(True)  # gc.freeze() after start-up and rare young collections
+
+
+@dataclass
 class HandConfig:
     hand: HandSection = field(default_factory=HandSection)
     serial: SerialSection = field(default_factory=SerialSection)
@@ -241,6 +257,7 @@ class HandConfig:
     control: ControlSection = field(default_factory=ControlSection)
     fingers: dict = field(default_factory=dict)  # int -> FingerSection
     sim: SimSection = field(default_factory=SimSection)
+    realtime: RealtimeSection = field(default_factory=RealtimeSection)
     source: str = ""
 
     # -------------------------------------------------------------- helpers
@@ -385,6 +402,12 @@ def hand_from_dict(data: dict, path: str | os.PathLike = "<dict>") -> HandConfig
     if cfg.control.profile not in profiles:
         raise ConfigError(path, "control.profile", cfg.control.profile, f"one of the profiles: {', '.join(profiles)}")
     # cross-field checks
+    try:
+        from .realtime import parse_cpus
+
+        parse_cpus(cfg.realtime.cpus)
+    except ValueError as err:
+        raise ConfigError(path, "realtime.cpus", cfg.realtime.cpus, f"a CPU list like \"1\" or \"0-1,3\" ({err})") from None
     e = cfg.estimator
     if e.contact_off_n > e.contact_on_n:
         raise ConfigError(path, "estimator.contact_off_n", e.contact_off_n, f"<= estimator.contact_on_n ({e.contact_on_n}) for hysteresis")

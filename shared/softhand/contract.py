@@ -14,9 +14,26 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import field
-from enum import StrEnum
 from typing import Annotated
 
+from .choices import (
+    LAWS,
+    LINK_STATES,
+    MODEL_FAMILIES,
+    MODES,
+    OBJECTS,
+    SENSOR_FAULTS,
+    SENSORS,
+    SIM_ACTIONS,
+    Law,
+    LinkState,
+    Mode,
+    ModelFamily,
+    ObjectKind,
+    SensorFaultKind,
+    SensorKind,
+    SimActionKind,
+)
 from .schema import (
     MAX_PAYLOAD_BYTES,
     SCHEMA_VERSION,
@@ -34,87 +51,13 @@ from .schema import (
 __all__ = [
     "ALL_MESSAGES", "FINGERS", "MAX_PAYLOAD_BYTES", "N_FINGERS", "SCHEMA_VERSION", "BoardStatus",
     "CalibrationModel", "ContractError", "F", "FingerCmd", "FingerControl", "FingerDuty", "FingerState",
-    "Keys", "LAWS", "Law", "LinkState", "Message", "Mode", "ObjectKind", "SensorFrame", "ServiceStatus", "SimAction",
-    "SimActionKind", "SimScene", "SimTruth", "unpack",
+    "Keys", "LAWS", "LINK_STATES", "MODEL_FAMILIES", "MODES", "OBJECTS", "SENSORS", "SENSOR_FAULTS", "SIM_ACTIONS",
+    "Law", "LinkState", "Message", "Mode", "ModelFamily", "ObjectKind", "SensorFaultKind", "SensorKind", "SensorFrame",
+    "ServiceStatus", "SimAction", "SimActionKind", "SimScene", "SimTruth", "unpack",
 ]
 
 N_FINGERS = 3
 FINGERS = (1, 2, 3)
-
-
-class Mode(StrEnum):
-    """What a finger does: `idle` vents, `duty` open loop, `approach` then force, `force` PI, `reset`."""
-
-    IDLE = "idle"
-    DUTY = "duty"
-    APPROACH = "approach"
-    FORCE = "force"
-    RESET = "reset"
-
-
-class LinkState(StrEnum):
-    UP = "up"
-    DOWN = "down"
-    CONNECTING = "connecting"
-
-
-class ObjectKind(StrEnum):
-    NONE = "none"
-    SCALE = "scale"
-    SPRAY_CAN = "spray-can"
-    WOOLLY_HAT = "woolly-hat"
-    PLASTIC_CUP = "plastic-cup"
-    PAPER_CUP = "paper-cup"
-    EGGSHELL = "eggshell"
-
-
-class SimActionKind(StrEnum):
-    LIFT_SHAKE = "lift-shake"
-    LOWER = "lower"
-    RELEASE_OBJECT = "release-object"
-
-
-# the string tuples older code reads
-MODES = tuple(m.value for m in Mode)
-LINK_STATES = tuple(m.value for m in LinkState)
-OBJECTS = tuple(m.value for m in ObjectKind)
-SIM_ACTIONS = tuple(m.value for m in SimActionKind)
-
-
-class Law(StrEnum):
-    """Readings of the paper's eq. 5 (docs/decisions/0017): form x duty unit of the gains.
-
-    positional-*: duty = offset + s*(Kp e_n + Ki sum e_k T); incremental-*: duty_n = duty_(n-1)
-    + s*(Kp e_n + Ki sum e_k T) * T_n/T0 (the paper's "added to the current duty", per sample).
-    s is the size of one unit of the gains in duty-%: pct 1, fraction 100, counts 100/255.
-    """
-
-    POSITIONAL_PCT = "positional-pct"
-    POSITIONAL_FRACTION = "positional-fraction"
-    POSITIONAL_COUNTS = "positional-counts"
-    INCREMENTAL_PCT = "incremental-pct"
-    INCREMENTAL_FRACTION = "incremental-fraction"
-    INCREMENTAL_COUNTS = "incremental-counts"
-
-
-LAWS = tuple(x.value for x in Law)
-
-
-class ModelFamily(StrEnum):
-    """Internal-force model families (docs/decisions/0023): the paper's polynomial and its extensions.
-
-    `paper`: F_c = F_m - P(bend). `branches`: a loading and an unloading polynomial, picked by the
-    bend's direction of travel (a play of `branch_deadband_deg`). `conductance*`: the same, subtracted
-    in the FSR's conductance domain F^beta (two contacts on one strip add conductances, not forces).
-    """
-
-    PAPER = "paper"
-    BRANCHES = "branches"
-    CONDUCTANCE = "conductance"
-    CONDUCTANCE_BRANCHES = "conductance-branches"
-
-
-MODEL_FAMILIES = tuple(x.value for x in ModelFamily)
 
 
 # ------------------------------------------------------------------- keys
@@ -250,6 +193,13 @@ class BoardStatus(Message):
                     "1: board-io holds the finger vented (after a stale duty, a board watchdog vent or trip, a "
                     "reconnect) until its controller sends duty 0"] = field(default_factory=lambda: [0] * N_FINGERS)
     duty_rejected: Annotated[Count, "non-zero duties answered with 0 because the finger was held"] = 0
+    # issue 15: one writer per finger, and the pressure input checked by board-io
+    writer_rejected: Annotated[Count, "duties never applied: not from the session that holds the finger's "
+                                      "`alive/finger-controller-<i>` token, or not newer than its last (a replay)"] = 0
+    sensor_fault: Annotated[list[int], Range(0, 1), Length(N_FINGERS),
+                            "1: board-io latched a sensor fault (pressure input open or frozen) and vents the "
+                            "finger until `reset`"] = field(default_factory=lambda: [0] * N_FINGERS)
+    sensor_fault_reason: Annotated[Text, "the newest latched sensor fault, `finger <i>: <reason>`"] = ""
 
 
 @message
@@ -267,6 +217,12 @@ class FingerState(Message):
     contact: Annotated[bool, "contact flag (with hysteresis)"]
     saturated: Annotated[bool, "the FSR reading is at its top of range"] = False
     model_degree: Annotated[int, Range(-1, 32), "degree of the internal-force model; -1 = no model"] = -1
+    # contact quality (issue 19, softhand.slip): incipient slip at a steady drive
+    slip: Annotated[bool, "incipient slip: the contact force fell fast (or the bend moved) while the chamber "
+                          "pressure did not fall; held 0.25 s after the last detection"] = False
+    slip_rate_n_s: Annotated[float, Range(-1e4, 1e4), Unit("N/s"),
+                             "the contact force's drop rate over the last 0.1 s (least squares; > 0 falling)"] = 0.0
+    slip_events: Annotated[Count, "slip episodes of this finger since the estimator started"] = 0
 
 
 @message
@@ -399,7 +355,7 @@ class CalibrationModel(Message):
         if branched != (self.coeffs_unloading is not None):
             raise ContractError(f"coeffs_unloading: family {fam} "
                                 f"{'needs' if branched else 'takes no'} unloading coefficients")
-        if branched and len(self.coeffs_unloading) != self.degree + 1:
+        if self.coeffs_unloading is not None and len(self.coeffs_unloading) != self.degree + 1:
             raise ContractError(f"coeffs_unloading: degree {self.degree} needs {self.degree + 1} coefficients")
         if fam in (ModelFamily.PAPER, ModelFamily.BRANCHES) and self.fsr_exponent not in (None, 1.0):
             raise ContractError(f"fsr_exponent: family {fam} works on force (1.0), got {self.fsr_exponent}")
@@ -450,12 +406,27 @@ class SimScene(Message):
 
 @message
 class SimAction(Message):
-    """sim/action: move the simulated arm: lift 30 cm and shake, lower, or drop the object."""
+    """sim/action: move the simulated arm (lift 30 cm and shake, lower, drop the object), or break a sensor."""
 
-    action: Annotated[SimActionKind, "move the simulated arm"]
+    action: Annotated[SimActionKind, "move the simulated arm, or `sensor-fault`"]
     height_m: Annotated[float, Range(0.0, 2.0), Unit("m"), "lift height"] = 0.3
     shake_s: Annotated[float, Range(0.0, 60.0), Unit("s"), "how long to shake"] = 2.0
     seed: Annotated[Count, "shake pattern seed"] = 0
+    # sensor-fault (issue 15): what the board reads from a broken sensor (services/sim_board/wiring.py)
+    finger: Annotated[int, Range(0, N_FINGERS), "sensor-fault: the finger (1..3); 0 with other actions"] = 0
+    sensor: Annotated[SensorKind | None, "sensor-fault: which sensor; absent with `clear`: all of the finger's"] = None
+    fault: Annotated[SensorFaultKind | None, "sensor-fault: `open`, `short`, `stuck`, or `clear` (latched "
+                                             "faults stay latched: `reset` the finger too)"] = None
+
+    def _post_validate(self) -> None:
+        if self.action != "sensor-fault":
+            return
+        if not 1 <= self.finger <= N_FINGERS:
+            raise ContractError(f"sensor-fault needs finger 1..{N_FINGERS}, not {self.finger}")
+        if self.fault is None:
+            raise ContractError("sensor-fault needs fault (open, short, stuck or clear)")
+        if self.sensor is None and self.fault != "clear":
+            raise ContractError(f"sensor-fault {self.fault} needs sensor (fsr, flex or pressure)")
 
 
 @message

@@ -269,6 +269,33 @@ def test_cup_slides_until_forces_balance_and_placement_jitters():
     assert all(abs(d[2] - nominal[2]) <= REAL.objects["plastic-cup"].placement_jitter_mm for d in dists)
 
 
+def test_stiff_object_stays_balanced_when_lifted():
+    # the eggshell (20 N/mm) squeezed, then lifted: the table's friction is gone and nothing but the
+    # balance holds it; the first version's fixed relaxation step diverged here (the net force
+    # doubled with alternating sign every 1 ms step and the shell dropped within 10 ms)
+    h = run(hand(obj="eggshell", trial_seed=5), [60.0, 60.0, 70.0], 2.5)
+    assert all(f.in_contact for f in h.fingers) and h.f3.force > 0.2
+    h.action("lift-shake", 0.3, 1.0, seed=3)
+    nets = []
+    for _ in range(200):
+        h.step()
+        nets.append(abs(h.f1.force + h.f2.force - h.f3.force))
+    assert not h.dropped and all(f.in_contact for f in h.fingers)
+    assert max(nets) < 1e-6
+    assert h.max_squeeze < 1.5 * h.f3.force
+
+
+def test_solve_balance_finds_the_nearest_balance():
+    from softhand_services.sim_board.physics import solve_balance
+    k = 60.0  # N/mm: F1 + F2 - F3 = 1 N at y = 0, falling with y; a contact lost beyond y = 0.5
+    def net(y):
+        return (max(0.0, 2.0 - k * y) - 1.0, -k if y < 2.0 / k else 0.0)
+    y = solve_balance(net, 0.0, 0.0, 30.0)
+    assert net(y)[0] == pytest.approx(0.0, abs=1e-9) and y == pytest.approx(1.0 / k)
+    assert solve_balance(net, 0.0, 0.5, 30.0) == pytest.approx(0.5 / k)  # friction holds 0.5 N
+    assert solve_balance(lambda y: (5.0, 0.0), 0.0, 0.0, 30.0) == 30.0  # nothing balances it: the limit
+
+
 def test_realistic_is_deterministic():
     def trace(seed):
         h = hand(seed=seed, obj="paper-cup", trial_seed=4)
@@ -279,3 +306,49 @@ def test_realistic_is_deterministic():
             out.append(h.sensor_adc())
         return out
     assert trace(3) == trace(3) and trace(3) != trace(4)
+
+
+# ------------------------------------------------------------------ the object's load on the fingers (issue 19)
+
+
+def _held_cup(scene, duty=(64.0, 64.0, 66.0), seed=3):  # ~0.5 N on finger 3
+    h = hand(scene, seed=seed, obj="paper-cup", trial_seed=5)
+    run(h, list(duty), 3.0)
+    assert all(f.in_contact for f in h.fingers)
+    return h
+
+
+def _lift_trace(h, seconds=3.0):
+    """(true F3, FSR counts of finger 3, hand acceleration) every 10 ms through lift and shake."""
+    h.action("lift-shake", 0.3, 2.0, seed=4)
+    f3, fsr, acc = [], [], []
+    for k in range(int(seconds * 1000)):
+        h.step()
+        if k % 10 == 0:
+            f3.append(h.f3.force)
+            fsr.append(h.sensor_adc()[1][2])
+            acc.append(h._arm_accel() if h.lifted else 0.0)
+    return np.array(f3), np.array(fsr), np.array(acc)
+
+
+def test_the_objects_load_opens_the_fingers_and_the_strip_sees_it():
+    """At a constant duty the pull of the cup's load m (g + a) on the pads lowers the contact force (and what
+    the FSR reads) when the hand accelerates upwards; without the finger load the force does not move."""
+    from dataclasses import replace
+
+    off = replace(REAL, arm=replace(REAL.arm, finger_load=False))
+    h_on, h_off = _held_cup(REAL), _held_cup(off)
+    before = h_on.f3.force
+    assert before == pytest.approx(h_off.f3.force, rel=1e-9)  # on the table the two are the same hand
+    f_on, fsr_on, acc = _lift_trace(h_on)
+    f_off, _, _ = _lift_trace(h_off)
+    assert not h_on.dropped and not h_off.dropped
+    shake = acc > 0.5 * acc.max()  # the upward peak of the shake
+    # the load on finger 3: its share of m (g + a) times the lever L reach(theta) / contact arm (~0.9)
+    m = REAL.objects["paper-cup"].mass_kg
+    expect = m * (REAL.arm.g_m_s2 + acc[shake]) / 2.0 * 0.9  # finger 3 carries about half the normal force
+    drop = f_off[shake] - f_on[shake]
+    assert np.all(drop > 0.3 * expect) and np.all(drop < 2.0 * expect), (drop, expect)
+    i = int(np.argmax(acc))
+    quiet = acc == 0.0  # between the pulses
+    assert fsr_on[i] < np.median(fsr_on[quiet]) - 3  # ADC counts: the strip reads the drop

@@ -1,0 +1,107 @@
+"""safe-grasp's adaptive policy (softhand.policy) on the supervisor, and its report section (issue 19)."""
+
+from __future__ import annotations
+
+import time
+
+from .. import adaptive_tables as AT
+
+FINGERS = (1, 2, 3)
+POLICY_INDENT_TEXT = "1 mm (PolicyParams.indent_mm)"
+
+
+class _PolicyDriver:
+    """softhand.policy.AdaptiveGrasp on the supervisor: observe the fingers, command on change."""
+
+    def __init__(self, sup, o: dict):
+        from softhand.policy import AdaptiveGrasp
+
+        self.sup, self.o = sup, o
+        self.policy = AdaptiveGrasp(adaptive_params(sup, o))
+        self.last = None
+
+    def observe(self):
+        from softhand.policy import FingerObs
+
+        out = {}
+        for i in FINGERS:
+            s, c = self.sup.state(i), self.sup.control(i)
+            if s is None or c is None:
+                return None
+            out[i] = FingerObs(s.force_contact_n, s.bend_deg, s.contact, c.mode, s.slip_events)
+        return out
+
+    def command(self, targets, mode):
+        for i, f in targets.items():
+            self.sup.command(i, mode, target_n=f, kp=self.o["kp"], ki=self.o["ki"])
+
+    def tick(self) -> None:
+        obs = self.observe()
+        if obs:
+            d = self.policy.step(time.monotonic(), obs)
+            if d.targets:
+                self.command(d.targets, d.mode)
+            self.last = d
+
+
+def adaptive_params(sup, o: dict):
+    """PolicyParams from the hand config and this run's calibration (residual std per finger)."""
+    from softhand.policy import PolicyParams
+
+    res = {}
+    for i in FINGERS:
+        try:
+            from softhand.fitting import load_model
+
+            res[i] = float(load_model(sup.cfg.calibration_path(i), i).residual_std_n)
+        except Exception:  # no model file: PolicyParams' default residual
+            pass
+    return PolicyParams.from_config(sup.cfg, res)
+
+
+def grasp_adaptive(sup, o: dict):
+    """The adaptive policy's touch and set phases (softhand.policy); returns (grasp dict, driver)."""
+    from softhand.policy import run_adaptive
+
+    drv = _PolicyDriver(sup, o)
+    if o["preshape_pct"] > 0:
+        for i in FINGERS:
+            sup.command(i, "duty", duty_pct=o["preshape_pct"])
+        sup.sleep(0.06)
+    t0 = time.monotonic()
+
+    def sleep(s):
+        sup.check()
+        sup.sleep(s)
+
+    def until(d):
+        cs = [sup.control(i) for i in FINGERS]
+        if any(c is not None and c.fault for c in cs):
+            return True  # a safety vent: lift as it is, or the caller redoes the trial
+        return d.ready
+
+    d = run_adaptive(drv.policy, drv.observe, drv.command, until=until, sleep=sleep,
+                     timeout_s=2.0 * drv.policy.params.phase_timeout_s + 2.0)
+    drv.last = d
+    reached = d.ready and drv.policy.log[-1][2] == "on target"
+    cs = [sup.control(i) for i in FINGERS]
+    states = [sup.state(i) for i in FINGERS]
+    g = {"reached": reached, "settle_s": time.monotonic() - t0 if reached else float("nan"),
+         "duty_pct": [float(c.duty_pct) if c is not None else float("nan") for c in cs],
+         "force_n": [float(s.force_contact_n) if s is not None else float("nan") for s in states],
+         "faults": [c.fault for c in cs if c is not None and c.fault]}
+    return g, drv
+
+
+def adaptive_md(m: dict) -> list[str]:
+    if not m.get("adaptive"):
+        return []
+    L = ["## Adaptive grasp (softhand.policy, one command for every object)", "",
+         f"{m['adaptive'][0]['trials']} grasps per object. Touch at the floor force, the object's stiffness from "
+         "bend against force since the first contact, start at half the force that would indent it by "
+         f"{POLICY_INDENT_TEXT}, raise on each slip event (bounded by that force and the hand's limit). "
+         "Same trial seeds (the same cups) and outcome rules as the fixed set-points. Brackets: 95 % Wilson "
+         "interval.", "", AT.adaptive_markdown(m["adaptive"]), ""]
+    if m.get("adaptive_versus"):
+        L += [AT.adaptive_versus_markdown(m["adaptive_versus"]), ""]
+    return L
