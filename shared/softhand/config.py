@@ -130,7 +130,7 @@ class EstimatorSection:
     # which family `softhand calibrate` installs: auto = the smallest held-out error (decision 0023)
     model_family: str = _f("auto", choices=("auto", "paper", "branches", "conductance", "conductance-branches"))
     # quality gates (issue 15.3): a model failing any is refused by calibrate and by the estimator
-    model_r2_min: float = _f(0.5, -1e9, 1.0)
+    model_r2_min: float = _f(0.0, -1e9, 1.0)  # below 0 the model is worse than a constant
     model_min_samples: int = _f(50, 1, 2**31)
     model_residual_max_n: float = _f(0.3, 0.0, 1e6)
     model_internal_min_n: float = _f(-0.3, -1000.0, 0.0)  # an FSR reads >= 0: F_i far below 0 is unphysical

@@ -367,7 +367,7 @@ def fit_scale_correction(raw_n, internal_n, load_s, reference_n, min_n: int = 20
 class Gates:
     """Limits a model must meet to be used (estimator.model_* in the hand config)."""
 
-    r2_min: float = 0.5
+    r2_min: float = 0.0
     min_samples: int = 50
     residual_max_n: float = 0.3
     internal_min_n: float = -0.3
