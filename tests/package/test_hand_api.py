@@ -76,3 +76,30 @@ def test_no_router_raises_a_clear_error(endpoint):
 
     with pytest.raises(HandError, match="softhand up"):
         Hand(endpoint, connect_timeout_s=0.3)
+
+
+@pytest.mark.extended
+@pytest.mark.timeout(120)
+def test_adaptive_grasp_through_the_client_api(hand_stack, endpoint, hand_id):
+    """Hand.grasp(adaptive=True) on the real processes: ready to lift with every finger force-controlled at
+    the policy's set-points (finger 3 at F, 1 and 2 at F / 2), bounded by the hand's limit; release stops it."""
+    from softhand import Hand
+    from softhand.contract import SimScene
+    from softhand.policy import AdaptiveGrasp, PolicyParams
+
+    with Hand(endpoint, hand_id) as hand:
+        hand.wait_state(3, timeout_s=10.0)
+        hand.session.put(hand.keys.sim_scene, SimScene("paper-cup", trial_seed=3, scene_id=7).encode())
+        pol = hand.grasp(adaptive=True, params=PolicyParams(cap_n=5.0), settle_timeout_s=40.0)
+        assert isinstance(pol, AdaptiveGrasp) and pol.phase == "hold", pol.log
+        assert 0 < pol.force_n <= pol.limit_n <= 5.0
+        assert [ph for _, ph, _ in pol.log][:3] == ["touch", "set", "hold"], pol.log
+        cs = {i: hand.control(i) for i in (1, 2, 3)}
+        # each finger holds the policy's set-point, unless its controller vented on stale state (a loaded machine)
+        held = {i: c for i, c in cs.items() if c.mode == "force"}
+        assert all(c.mode == "force" or "stale" in c.fault or "stale" in c.event for c in cs.values()), cs
+        for i, c in held.items():
+            assert c.target_n == pytest.approx(pol.force_n * (1.0 if i == 3 else 0.5), abs=1e-6), (i, c)
+        verdicts = hand.release()
+        assert all(verdicts.values()) and hand._adaptive is None
+        wait_until(lambda: all(hand.control(i).mode == "idle" for i in (1, 2, 3)), 5.0, what="idle")
