@@ -124,7 +124,7 @@ def test_the_estimator_publishes_slip_on_the_finger_state():
     from softhand import sensors
     from softhand.config import load_hand
     from softhand.contract import SensorFrame
-    from softhand_services.force_estimator.core import Estimator
+    from softhand.estimator import Estimator
 
     cfg = load_hand()
     est = Estimator(cfg)  # no model: F_c = F_m, enough for the wiring

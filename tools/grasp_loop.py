@@ -1,7 +1,7 @@
 """Safe-grasp trials in one process, faster than real time: the adaptive policy or a fixed set-point.
 
     sim physics (services/sim_board/physics.Hand) -> sensor ADC at rates.sensor_hz -> the estimator
-    (force_estimator/core.Estimator: contact force, slip) -> three FingerLogic controllers
+    (softhand.estimator.Estimator: contact force, slip) -> three FingerLogic controllers
     (softhand.control) -> Hand.set_duty; softhand.policy.AdaptiveGrasp on top at 50 Hz.
 
 No bus, no pty (as tools/sim_loop.py): what the processes compute, stepped on the simulated clock,
@@ -25,9 +25,9 @@ import numpy as np
 from softhand.config import load_hand
 from softhand.contract import FINGERS, FingerCmd, SensorFrame
 from softhand.control import FingerLogic
+from softhand.estimator import Estimator
 from softhand.fitting import fit_internal_force
 from softhand.policy import AdaptiveGrasp, FingerObs, PolicyParams
-from softhand_services.force_estimator.core import Estimator
 from softhand_services.sim_board.physics import Hand
 from softhand_services.sim_board.scene import load_scene
 

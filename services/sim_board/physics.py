@@ -9,6 +9,7 @@ Public API (stable; the firmware-in-the-loop board and the sim-board use only th
     hand = Hand(scene, hand_cfg.fingers, seed=1, physics_hz=1000.0)   # dt = 1 / physics_hz
     hand.place(kind, distance_mm=None, trial_seed=None, scene_id=0)   # an object, or "none"
     hand.action("lift-shake" | "lower" | "release-object", height_m, shake_s, seed)
+    hand.wiring.set(finger, "fsr" | "flex" | "pressure", "open" | "short" | "stuck" | "clear")  # broken sensors
     hand.set_duty([d1, d2, d3])        # valve duty %, through the firmware's PWM (1/256 steps)
     hand.step()                        # one dt with the duties above ...
     hand.step(coil_on=(b1, b2, b3))    # ... or with the valve coils' pin states (bool, or the
@@ -36,49 +37,15 @@ import numpy as np
 from softhand import sensors
 
 from . import components as C
-from .fingers import Finger, RealFinger, contact_bend_deg, reach, reach_slope
+from .balance import share_load, solve_balance
+from .fingers import _DEG, Finger, RealFinger, contact_bend_deg, reach, reach_slope  # noqa: F401 (re-exported)
 from .scene import ObjectModel, Scene
-
-__all__ = ["BALANCE_MAX_MM", "REST_DEG", "SCALE_RESOLUTION_KG", "Finger", "Hand",
-           "RealFinger", "contact_bend_deg", "reach", "reach_slope", "solve_balance"]
+from .wiring import SensorWiring
 
 _TWO_PI = 2.0 * math.pi
-_DEG = math.pi / 180.0
 BALANCE_MAX_MM = 30.0  # the object never slides further than this from where it was placed
 SCALE_RESOLUTION_KG = 0.001  # the estimation-accuracy reference: a kitchen scale reading in grams
 REST_DEG = 1.0  # a finger below this bend is at rest (between repetitions)
-
-
-def solve_balance(net_at, y0: float, goal: float, y_max: float, tol_n: float = 1e-9) -> float:
-    """The y (mm) nearest y0 where net_at(y)[0] == goal, for a net force that falls with y.
-
-    `net_at(y)` returns (net force N, d net / dy N/mm). Bracketed Newton (bisection where a
-    Newton step leaves the bracket or the slope is flat), clamped to +-y_max.
-    """
-    g0 = net_at(y0)[0] - goal
-    if g0 == 0.0:
-        return y0
-    lim = y_max if g0 > 0.0 else -y_max
-    if (net_at(lim)[0] - goal) * g0 > 0.0:
-        return lim  # no balance within reach: it slides to the limit
-    lo, hi = (y0, lim) if g0 > 0.0 else (lim, y0)  # g(lo) > 0 >= g(hi)
-    y = y0
-    for _ in range(60):
-        g, dg = net_at(y)
-        g -= goal
-        if abs(g) <= tol_n:
-            return y
-        if g > 0.0:
-            lo = y
-        else:
-            hi = y
-        yn = y - g / dg if dg < 0.0 else 0.5 * (lo + hi)
-        if not lo < yn < hi:
-            yn = 0.5 * (lo + hi)
-        if hi - lo < 1e-9:
-            return yn
-        y = yn
-    return y
 
 
 class Hand:
@@ -115,6 +82,7 @@ class Hand:
             f.scatter = 1.0 + f.m.scatter_pct / 100.0 * self._rng_phys.gauss(0.0, 1.0)
             f.at_rest = True
         self.scene_id = 0
+        self.wiring = SensorWiring(len(self.fingers))  # sim/action sensor-fault: broken sensors (wiring.py)
         self._reset_object("none", None)
         self._arm_idle()
         if scene.sim.default_object != "none":
@@ -234,24 +202,6 @@ class Hand:
         if self.real:
             for f in self.fingers:
                 f.load_n = 0.0
-
-    def _finger_load(self, a: float, b: float, c: float, load_total_n: float) -> None:
-        """The object's load on the fingers (realistic / harsh; docs/sim.md "Inertial load on the fingers").
-
-        The fingers point down at the object (the hand above it, arm.finger_load): the load the
-        pads carry by friction (m (g + a) while the object sticks, the kinetic mu N while it slides)
-        pulls each pad down, shared in proportion to the normal forces (friction ~ normal force).
-        On a finger bent towards the object that pull has a moment arm equal to the contact point's
-        lateral deflection L reach(theta), and opens the finger: in the torque balance it acts as a
-        contact force T_i L reach(theta) / contact_arm against the pressure's.
-        """
-        tot = a + b + c
-        for f, fi in zip(self.fingers, (a, b, c)):
-            if tot <= 0.0 or f.th_c == math.inf:
-                f.load_n = 0.0
-                continue
-            lever = f.m.length_mm * reach(f.theta * _DEG) / f.m.contact_arm_mm
-            f.load_n = load_total_n * fi / tot * lever
 
     # ------------------------------------------------------------ dynamics
     def _arm_accel(self) -> float:
@@ -416,7 +366,7 @@ class Hand:
                     return
             if self.real and self.scene.arm.finger_load:
                 cap = self.mu * (a + b + c)  # friction carries at most mu N, either way (upwards: not a slip)
-                self._finger_load(a, b, c, cap if self._slip_v > 0.0 else max(-cap, min(weight, cap)))
+                share_load(self.fingers, (a, b, c), cap if self._slip_v > 0.0 else max(-cap, min(weight, cap)))
         elif self.real:
             self._unload()  # on the table: the table carries the weight
 
@@ -469,7 +419,7 @@ class Hand:
                 fsr.append(f.fsr_ratio(share, g(0.0, m.fsr_noise_counts) if m.fsr_noise_counts > 0.0 else 0.0))
                 # the board's pressure sensor sits on the valve manifold: it sees the line pressure
                 press.append(f.press_c.a_per_kpa * f.board_pressure_kpa() + f.press_c.b)
-            return tuple(flex), tuple(fsr), tuple(press)
+            return self.wiring.apply(tuple(flex), tuple(fsr), tuple(press))
         for f in self.fingers:
             m = f.m
             fc = f.flex_c
@@ -482,7 +432,7 @@ class Hand:
             rm = f.fsr_c.r_divider_ohm
             fsr.append(0.0 if rf == math.inf else rm / (rm + rf))
             press.append(f.press_c.a_per_kpa * f.board_pressure_kpa() + f.press_c.b)
-        return tuple(flex), tuple(fsr), tuple(press)
+        return self.wiring.apply(tuple(flex), tuple(fsr), tuple(press))
 
     def sensor_volts(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
         """`sensor_ratios` in volts (each circuit's v_cc; the pressure sensor at the FSR's supply)."""

@@ -15,6 +15,7 @@ from pathlib import Path
 from softhand import metrics as M
 from softhand.registry import PAPER_EXPERIMENTS as ORDER
 
+from . import adaptive_tables as AT
 from . import tables as T
 from .results import _atomic_write
 
@@ -247,9 +248,9 @@ def beyond_the_paper_md(sg: dict) -> list[str]:
          "One command for every object (`safe-grasp --policy adaptive`, docs/decisions/0024-adaptive-grasp.md): "
          "touch, stiffness from bend against force, start at half the stiffness-derived limit, raise on slip. "
          "Same cups (trial seeds) and outcome rules as the fixed set-points; brackets: 95 % Wilson intervals.", "",
-         T.adaptive_markdown(sg["adaptive"])]
+         AT.adaptive_markdown(sg["adaptive"])]
     if sg.get("adaptive_versus"):
-        L += ["", T.adaptive_versus_markdown(sg["adaptive_versus"])]
+        L += ["", AT.adaptive_versus_markdown(sg["adaptive_versus"])]
     return L
 
 

@@ -112,6 +112,10 @@ class LimitsSection:
     # bend and FSR exactly unchanged this long while the duty moves >= 5 %: latched fault. 0 = off (the default
     # until every synthetic test feed carries sensor noise; real and simulated sensors always do)
     frozen_s: float = _f(0.0, 0.0, 600.0)
+    # gains a FingerCmd may set (the profile's own gains are the config's): in duty-% per N and per N*s, i.e.
+    # the law's units times its duty-% per unit (counts 100/255, fraction 100), so one bound fits every law
+    max_cmd_kp_pct_per_n: float = _f(100.0, 0.0, 1e4)
+    max_cmd_ki_pct_per_n_s: float = _f(1000.0, 0.0, 1e5)
 
 
 @dataclass
@@ -235,7 +239,9 @@ class SimSection:
 class RealtimeSection:
     """Scheduling of the hot-path services (board-io, force-estimator, finger-controllers; softhand.realtime)."""
 
-    priority: int = _f(0, 0, 99)  # SCHED_FIFO priority where the OS permits it (CAP_SYS_NICE); 0 = normal
+    # SCHED_FIFO priority where the OS permits it (CAP_SYS_NICE; refused: normal priority, said in the status);
+    # 0 = the ordinary scheduler. 10: above every ordinary process, below the kernel's own real-time threads
+    priority: int = _f(10, 0, 99)
     nice: int = _f(0, -20, 19)  # with priority 0: the ordinary scheduler's nice value (below 0 needs CAP_SYS_NICE)
     cpus: str = _f("")  # CPU list for them, e.g. "1" or "0-1"; "" = any CPU
     gc_freeze: bool = _f(True)  # gc.freeze() after start-up and rare young collections
