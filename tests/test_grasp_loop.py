@@ -37,3 +37,13 @@ def test_the_shakes_load_shows_as_slip_events_on_the_state(loop):
     """A light fixed grasp of the paper cup: the shake's load pulses reach the strip as slip events."""
     r = loop.trial("paper-cup", 1, seed=2, fixed_n=0.5)
     assert sum(r["slip_events_lift"]) > 0, r
+
+
+def test_a_fixed_grasp_of_the_eggshell_balances_and_holds(loop):
+    """The stiff eggshell (20 N/mm) at a fixed 2 N: balanced between the fingers, no chatter, held through
+    the shake (with the old fixed-step object balance it chattered and dropped every time)."""
+    r = loop.trial("eggshell", 0, seed=2, fixed_n=2.0)
+    assert not r["dropped"], r
+    assert r["max_squeeze_n"] < 2.0 + 0.5, r  # the target plus the tolerance, not the chatter's 5-9 N
+    a, b, c = r["true_force_before_n"]
+    assert c > 1.0 and a + b == pytest.approx(c, abs=loop.hand.mu * loop.hand.mass * 9.81 + 1e-3)
