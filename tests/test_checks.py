@@ -18,11 +18,12 @@ REPO = Path(__file__).resolve().parents[1]
 LIB = REPO / "shared" / "softhand"
 SERVICES = REPO / "services"
 
-# known crossings, kept visible: tests/test_tools_sweep.py tests tools/sim_loop.py and tools/robustness_sweep.py
-# themselves (the in-process loop runs the sim-board's physics and the force-estimator's core together, so it
-# can live neither in softhand nor in one service)
+# known crossings, kept visible: three tests import tools/ modules (sim_loop, robustness_sweep, grasp_loop)
+# through sys.path. With the estimator core now in softhand.estimator, sim_loop needs only the sim-board's
+# physics and the library, so it could move into softhand_services.sim_board and drop these (not done yet)
 ALLOWED_CROSSINGS: set[tuple[str, str]] = set()  # none: hardness reads the finger length from the sim-board's status
-TESTS_OF_TOOLS = {"tests/test_tools_sweep.py", "tests/test_grasp_loop.py"}  # tools/sim_loop, grasp_loop: the same crossing
+TESTS_OF_TOOLS = {"tests/test_tools_sweep.py", "tests/test_grasp_loop.py",  # tools/sim_loop, grasp_loop: the same crossing
+                  "tests/supervisor/test_safe_grasp.py"}
 LIB_USES_SERVICE: set[tuple[str, str]] = set()  # none: `softhand doctor` and board-io share softhand.hardware
 
 
