@@ -100,8 +100,7 @@ class BoardIo:
         # one writer per finger (issue 15): the session holding alive/finger-controller-<i>, newer seq each time
         self.gate = WriterGate(self.n)
         self._writers_changed = False
-        self.writers = WriterWatch(self.node.session, self.keys, self.gate, self.stop.event, self.node.count,
-                                   on_change=self._on_writers)
+        self.writers = WriterWatch(self.node.session, self.keys, self.gate, on_change=self._on_writers)
         self.pwatch = [PressureWatch(c.adc_max, frozen_s=cfg.limits.frozen_s) for c in self._circuits]
         self.sensor_fault_reason = ""
         self.sub_duty = self.node.subscribe(TOPICS.finger_duty, self._on_duty, pass_sample=True)  # every finger
@@ -404,7 +403,6 @@ class BoardIo:
         log.info("board-io for hand %s on %s (sensor %d Hz, stale %g ms, keep-alive %g ms)", self.cfg.hand.id,
                  self.port, self.cfg.rates.sensor_hz, self.cfg.limits.duty_stale_ms, self.cfg.serial.keepalive_ms)
         self.io_thread.start()
-        self.writers.start()
         self.gc_watch = realtime.after_startup(self.cfg.realtime)
         try:
             while not self.stop:

@@ -125,12 +125,16 @@ class DutyTable:
 
 
 class WriterGate:
-    """One writer per finger: a duty counts only from the session that holds `alive/finger-controller-<i>`.
+    """One writer per finger: a duty counts only from the session of finger-controller-<i>.
 
-    `owner(finger, zid)` is fed from board-io's liveliness subscription (None: no controller).
-    `check` accepts a duty whose source session is the owner and whose (seq, t_pub_ns) is above
-    the last one accepted from it: the seq of the state it answers never goes back, and repeats
-    of one seq (keep-alives, command steps) carry a newer publish time. A new owner starts afresh.
+    Zenoh 1.10 names no token's declaring session to a subscriber (liveliness samples carry no
+    source info), so the owner is bound on trust, at the token: when `alive/finger-controller-<i>`
+    appears (`token(i)`: at start, and when a controller restarts) the next duty stamped with a
+    session (its Zenoh source info) binds that session as the owner; from then on only the owner
+    writes, until the token appears again. A token that lapses keeps the owner (a dead session
+    writes nothing; a router restarting in peer mode must not vent a live controller's finger).
+    `check` also wants each (seq, t_pub_ns) above the owner's last: the state a duty answers never
+    goes back, and repeats of one seq (keep-alives, command steps) carry a newer publish time.
     Everything else is rejected and counted by reason; a rejected duty never reaches the table.
     """
 
@@ -139,29 +143,40 @@ class WriterGate:
     def __init__(self, n_fingers: int):
         self.n = n_fingers
         self.owners: list[str | None] = [None] * n_fingers
+        self.open_to_bind = [False] * n_fingers  # the token (re)appeared: the next stamped writer binds
         self._last: list[tuple[int, int] | None] = [None] * n_fingers
         self.rejected = dict.fromkeys(self.REASONS, 0)
+        self.bound = 0
         self._lock = threading.Lock()
 
+    def token(self, finger: int) -> None:
+        """finger-controller-<finger>'s liveliness token appeared (a controller started)."""
+        with self._lock:
+            self.open_to_bind[finger - 1] = True
+
     def owner(self, finger: int, zid: str | None) -> None:
+        """Bind (or, None, unbind) a finger's writer by hand (tests, tools)."""
         with self._lock:
             i = finger - 1
-            if self.owners[i] != zid:
-                self.owners[i] = zid
-                self._last[i] = None
+            self.owners[i], self._last[i], self.open_to_bind[i] = zid, None, False
 
     def check(self, finger: int, src: str | None, seq: int, t_pub_ns: int) -> str:
         """'' when accepted (and remembered), else the reason (counted)."""
         with self._lock:
             i = finger - 1
             own = self.owners[i]
-            if own is None:
-                why = "no_owner"
-            elif src is None:
+            if src is None:
                 why = "no_source"
+            elif src != own and self.open_to_bind[i]:
+                self.owners[i], self._last[i], self.open_to_bind[i] = src, (seq, t_pub_ns), False
+                self.bound += 1
+                return ""
+            elif own is None:
+                why = "no_owner"
             elif src != own:
                 why = "not_owner"
             else:
+                self.open_to_bind[i] = False  # the owner is still there (a token that flapped)
                 key = (seq, t_pub_ns)
                 last = self._last[i]
                 if last is not None and key <= last:

@@ -105,7 +105,7 @@ def acl_config() -> dict:
          "flows": ["ingress"], "permission": "allow", "key_exprs": ["softhand/**", "@/**"]},
         {"id": "egress", "messages": ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                                       "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"],
-         "flows": ["egress"], "permission": "allow", "key_exprs": ["**", "@/**"]},  # `**` skips `@` (admin space)
+         "flows": ["egress"], "permission": "allow", "key_exprs": ["**"]},
     ]
     subjects: list[dict] = [{"id": "any-cert"}]  # every link is mTLS: the CA vouches for each peer
     policies = [{"rules": ["read", "egress"], "subjects": ["any-cert"]}]
@@ -128,9 +128,8 @@ def acl_config() -> dict:
             rid = f"answer-{ident}"
             rules.append({"id": rid, "messages": ["declare_queryable", "reply"], "flows": ["ingress"],
                           "permission": "allow",
-                          "key_exprs": list(g.queryable) + ["@/**"] * (ident == "router")  # its admin space:
-                          # who holds which token, for board-io's one writer per finger (`**` skips `@` chunks)
-                          if ident in ("router", "harness") else [f"{PREFIX}/{q}" for q in g.queryable]})
+                          "key_exprs": list(g.queryable) if ident in ("router", "harness")
+                          else [f"{PREFIX}/{q}" for q in g.queryable]})
             mine.append(rid)
         if mine:
             policies.append({"rules": mine, "subjects": [sid]})

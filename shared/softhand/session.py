@@ -76,8 +76,6 @@ def make_config(endpoint: str | None = None, mode: str = "client", config_file: 
             cfg.insert_json5("scouting/gossip", '{enabled: true, multihop: false}')
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", "false")
-    # read-only admin space: board-io asks it which session holds a controller's token (one writer per finger)
-    cfg.insert_json5("adminspace", '{enabled: true, permissions: {read: true, write: false}}')
     if mode == "router" and bus_mode() == "peer":
         cfg.insert_json5("scouting/gossip/enabled", "true")  # tell peers each other's listeners
     if mode == "router" and config_file is not None:  # a host's router: its LAN listeners and the hand's

@@ -12,7 +12,7 @@ import pytest
 from softhand import protocol as p
 from softhand.config import sim_pty_link
 from softhand.contract import BoardStatus, FingerDuty, Keys, SensorFrame, ServiceStatus
-from softhand.testing import ControllerStandIn, wait_board_io_writer, wait_until
+from softhand.testing import ControllerStandIn, wait_until
 from softhand.testing.fakeboard import FakeBoard
 
 pytestmark = pytest.mark.timeout(60)
@@ -79,7 +79,6 @@ def rig(stack_factory, session, endpoint, hand_id, runtime_dir):
         bus = Bus(session(), hand_id)
         if wait_up:
             wait_until(lambda: bus.link() == "up", 10, what="board/status link up")
-            wait_board_io_writer(bus.s, bus.keys)
         return board, stack, bus
 
     yield make

@@ -14,7 +14,7 @@ import pytest
 
 from softhand.contract import FingerDuty, Keys, SensorFrame, SimTruth
 from softhand.launcher import module_available
-from softhand.testing import ControllerStandIn, wait_board_io_writer, wait_until
+from softhand.testing import ControllerStandIn, wait_until
 
 pytestmark = [
     pytest.mark.timeout(60),
@@ -74,7 +74,6 @@ def sim(stack_factory, session, hand_id):
     s = session()
     w = Watch(s, hand_id)
     wait_until(lambda: len(w.sensors) > 10 and w.truth, 15, what="board/sensors and sim/truth flowing")
-    wait_board_io_writer(s, w.k, (1,))
     return stack, w
 
 

@@ -87,21 +87,23 @@ def test_duty_table_sensor_fault_latches_until_reset_not_until_zero():
 
 def test_writer_gate_one_session_per_finger_and_newer_each_time():
     g = WriterGate(3)
-    assert g.check(1, "aa", 5, 100) == "no_owner"  # no controller token known: nobody writes
-    g.owner(1, "aa")
+    assert g.check(1, "aa", 5, 100) == "no_owner"  # no controller token seen yet: nobody writes
+    g.token(1)  # alive/finger-controller-1 appeared
     assert g.check(1, None, 5, 100) == "no_source"  # an unstamped put (a tool, a replayed recording)
-    assert g.check(1, "bb", 5, 100) == "not_owner"  # a second publisher
-    assert g.check(1, "aa", 5, 100) == ""
+    assert g.check(1, "aa", 5, 100) == ""  # the first stamped duty binds its session
+    assert g.owners[0] == "aa"
+    assert g.check(1, "bb", 5, 200) == "not_owner"  # a second publisher
     assert g.check(1, "aa", 5, 101) == ""  # a keep-alive: same state, later publish
     assert g.check(1, "aa", 5, 101) == "replay"  # the same duty again
     assert g.check(1, "aa", 4, 999) == "replay"  # an older state's duty
     assert g.check(1, "aa", 6, 50) == ""  # a newer state (the wall clock may step back)
     assert g.check(2, "aa", 7, 1) == "no_owner"  # ownership is per finger
-    g.owner(1, "cc")  # a restarted controller: a new session, counted afresh
-    assert g.check(1, "aa", 9, 999) == "not_owner" and g.check(1, "cc", 0, 1) == ""
-    g.owner(1, None)
-    assert g.check(1, "cc", 1, 2) == "no_owner"
-    assert g.rejected == {"no_owner": 3, "no_source": 1, "not_owner": 2, "replay": 2} and g.total_rejected == 8
+    g.token(1)  # the token flapped (a router restart) and the owner carries on: it stays the owner
+    assert g.check(1, "aa", 7, 1) == "" and g.check(1, "bb", 8, 1) == "not_owner"
+    g.token(1)  # a restarted controller: a new session binds, counted afresh
+    assert g.check(1, "cc", 0, 1) == "" and g.check(1, "aa", 9, 999) == "not_owner"
+    assert g.rejected == {"no_owner": 2, "no_source": 1, "not_owner": 3, "replay": 2} and g.total_rejected == 8
+    assert g.bound == 2
 
 
 def test_seq_unwrapper():

@@ -21,7 +21,7 @@ import pytest
 
 from softhand.contract import FingerDuty, FingerState, Keys, SimScene, SimTruth
 from softhand.fitting import fit_internal_force, save_model
-from softhand.testing import ControllerStandIn, wait_board_io_writer, wait_until
+from softhand.testing import ControllerStandIn, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 NEEDED = [REPO / "services" / "sim_board" / "main.py", REPO / "services" / "board_io" / "main.py"]
@@ -99,7 +99,6 @@ def test_free_space_then_object(stack_factory, session, hand_id, tmp_path, capsy
     rig = Rig(session(), hand_id)
     try:
         wait_until(lambda: len(rig.states) > 10 and len(rig.truth) > 3, 15.0, what="states and sim truth")
-        wait_board_io_writer(rig.s, rig.keys, (1,))
         rig.scene("none")
         time.sleep(0.3)
         t_up = time.monotonic() - t_start

@@ -14,7 +14,7 @@ import time
 
 from softhand.bus import free_port
 
-__all__ = ["ControllerStandIn", "LogBuffer", "free_port", "wait_board_io_writer", "wait_until"]
+__all__ = ["ControllerStandIn", "LogBuffer", "free_port", "wait_until"]
 
 
 class LogBuffer(io.TextIOBase):
@@ -50,10 +50,9 @@ def wait_until(pred, timeout_s: float, interval_s: float = 0.02, what: str = "co
 class ControllerStandIn:
     """A test's stand-in for finger-controller-<i> on finger/<i>/duty.
 
-    board-io applies a finger's duty only from the session that holds its controller's liveliness
-    token, stamped with that session in the Zenoh source info (docs/decisions/0015): so this holds
-    the token and stamps every put, as the real controller does. One per finger and session;
-    `close()` (or a session close) gives the finger back.
+    board-io binds a finger's writer to the session of the first duty stamped with its Zenoh source
+    info after the controller's liveliness token appeared (docs/decisions/0015): so this declares
+    the token and stamps every put, as the real controller does. One per finger and session.
     """
 
     def __init__(self, session, keys, finger: int):
@@ -75,28 +74,3 @@ class ControllerStandIn:
             except Exception:
                 pass
 
-
-def wait_board_io_writer(session, keys, fingers=(1, 2, 3), timeout_s: float = 10.0) -> None:
-    """Until board-io reports `session` as the writer of `fingers` (status/board-io, info `writer_<i>`;
-    sent at once when a writer changes, and at 1 Hz)."""
-    from softhand.contract import ServiceStatus
-
-    me = str(session.zid())
-    seen: dict = {}
-
-    def on(sample):
-        try:
-            seen["info"] = ServiceStatus.decode(sample.payload.to_bytes()).info
-        except Exception:
-            pass
-    sub = session.declare_subscriber(keys.status("board-io"), on)
-    try:
-        try:
-            wait_until(lambda: all(seen.get("info", {}).get(f"writer_{i}") == me for i in fingers), timeout_s,
-                       what=f"board-io taking fingers {list(fingers)}' duties from this session")
-        except AssertionError as e:
-            info = seen.get("info", {})
-            raise AssertionError(f"{e}: this session {me}, board-io's writers "
-                                 f"{[info.get(f'writer_{i}') for i in fingers]}") from None
-    finally:
-        sub.undeclare()
