@@ -271,8 +271,9 @@ class BoardStatus(Message):
                     "reconnect) until its controller sends duty 0"] = field(default_factory=lambda: [0] * N_FINGERS)
     duty_rejected: Annotated[Count, "non-zero duties answered with 0 because the finger was held"] = 0
     # issue 15: one writer per finger, and the pressure input checked by board-io
-    writer_rejected: Annotated[Count, "duties never applied: not from the session that holds the finger's "
-                                      "`alive/finger-controller-<i>` token, or not newer than its last (a replay)"] = 0
+    writer_rejected: Annotated[Count, "duties never applied: not from finger-controller-<i>'s session (bound to "
+                                      "the first stamped duty after its `alive/` token appears), or not newer "
+                                      "than its last (a replay)"] = 0
     sensor_fault: Annotated[list[int], Range(0, 1), Length(N_FINGERS),
                             "1: board-io latched a sensor fault (pressure input open or frozen) and vents the "
                             "finger until `reset`"] = field(default_factory=lambda: [0] * N_FINGERS)
