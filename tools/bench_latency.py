@@ -115,7 +115,7 @@ def start_profilers(pids: dict[str, int], out: Path, rate: int, seconds: float, 
     import subprocess
 
     out.mkdir(parents=True, exist_ok=True)
-    spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    exe = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
     procs = []
     d = str(max(1, int(seconds)))
     for name in PROFILED if spy else tuple(pids):
@@ -131,7 +131,7 @@ def start_profilers(pids: dict[str, int], out: Path, rate: int, seconds: float, 
         if not spy:
             continue
         raw = out / f"{name}-{rate}hz.txt"
-        cmd = [spy, "record", "--pid", str(pid), "--duration", d, "--rate", "200", "--format", "raw", "--native",
+        cmd = [exe, "record", "--pid", str(pid), "--duration", d, "--rate", "200", "--format", "raw", "--native",
                "--threads", "--output", str(raw)]  # --native cannot be --nonblocking
         procs.append((name, "py-spy", raw, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                                             text=True)))
@@ -238,8 +238,8 @@ def analyse(log_base: str, t_from_ns: int, frames: int, rate: int, t_until_ns: i
 def baseline(rate: int, frames: int, serialise: bool) -> dict:
     """The same code as the bus path, called in one process, paced at min(1/rate, 2 ms)."""
     from softhand.control import FingerLogic
+    from softhand.estimator import Estimator
     from softhand_services.board_io.main import encode_sensor_frame
-    from softhand_services.force_estimator.core import Estimator
 
     cfg = load_hand()
     cfg.rates.sensor_hz = rate
@@ -537,7 +537,7 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
     runs = []
     for rep in range(a.repeat):
         for name, env in variants:
-            d = tmp / f"{name}{rep}"
+            d = tmp / f"{name}{rep}-{rate}hz"
             d.mkdir()
             with env_set(env):
                 r = run_stack(rate, a.frames, a.warmup_s, a.zenoh_config, d, a.mode)

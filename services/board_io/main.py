@@ -40,7 +40,7 @@ log = logging.getLogger("board-io")
 SERVICE = "board-io"
 ADC_MAX_WIRE = 1023  # the contract's ADC range; a board sending more is broken
 ON_CHANGE_MIN_S = 0.05  # board/status on change: at most 20 per second
-MAX_SLEEP_S = 0.02
+MAX_SLEEP_S = ON_CHANGE_MIN_S  # the safety clock sleeps to its next deadline (stale, keep-alive), at most this
 
 
 def encode_sensor_frame(seq, t_ns, board_us, flex, fsr, pressure, kpa) -> bytes:
@@ -60,8 +60,8 @@ class BoardIo:
         self.keepalive_ns = int(s.keepalive_ms * 1e6)
         self.unwrap = SeqUnwrapper()
         self._non_sensor_frames = 0  # STATUS/HELLO/... frames seen: SensorFrame.seq skips none of them
-        self.lat_sensor = LatencyStats()  # serial write - t_ns of the sensor frame the duty answers
-        self.lat_pub = LatencyStats()  # serial write - t_pub_ns (one bus hop)
+        self.lat_sensor = LatencyStats(1024)  # serial write - t_ns of the sensor frame the duty answers
+        self.lat_pub = LatencyStats(1024)  # serial write - t_pub_ns (one bus hop); 1024: sorted at every status
         # raw samples for tools/bench_latency.py (env SOFTHAND_LATENCY_LOG; None = off)
         self.lat_log = LatencyLog.from_env("", ("seq", "t_ns", "t_write_ns", "finger", "t_pub_ns", "t_recv_ns"))
         self.sens_log = LatencyLog.from_env(".sensors", ("seq", "t_ns", "t_put_ns"))

@@ -37,49 +37,15 @@ import numpy as np
 from softhand import sensors
 
 from . import components as C
-from .fingers import Finger, RealFinger, contact_bend_deg, reach, reach_slope
+from .balance import share_load, solve_balance
+from .fingers import _DEG, Finger, RealFinger, contact_bend_deg, reach, reach_slope  # noqa: F401 (re-exported)
 from .scene import ObjectModel, Scene
 from .wiring import SensorWiring
-
-__all__ = ["BALANCE_MAX_MM", "REST_DEG", "SCALE_RESOLUTION_KG", "Finger", "Hand",
-           "RealFinger", "contact_bend_deg", "reach", "reach_slope", "solve_balance"]
 
 _TWO_PI = 2.0 * math.pi
 BALANCE_MAX_MM = 30.0  # the object never slides further than this from where it was placed
 SCALE_RESOLUTION_KG = 0.001  # the estimation-accuracy reference: a kitchen scale reading in grams
 REST_DEG = 1.0  # a finger below this bend is at rest (between repetitions)
-
-
-def solve_balance(net_at, y0: float, goal: float, y_max: float, tol_n: float = 1e-9) -> float:
-    """The y (mm) nearest y0 where net_at(y)[0] == goal, for a net force that falls with y.
-
-    `net_at(y)` returns (net force N, d net / dy N/mm). Bracketed Newton (bisection where a
-    Newton step leaves the bracket or the slope is flat), clamped to +-y_max.
-    """
-    g0 = net_at(y0)[0] - goal
-    if g0 == 0.0:
-        return y0
-    lim = y_max if g0 > 0.0 else -y_max
-    if (net_at(lim)[0] - goal) * g0 > 0.0:
-        return lim  # no balance within reach: it slides to the limit
-    lo, hi = (y0, lim) if g0 > 0.0 else (lim, y0)  # g(lo) > 0 >= g(hi)
-    y = y0
-    for _ in range(60):
-        g, dg = net_at(y)
-        g -= goal
-        if abs(g) <= tol_n:
-            return y
-        if g > 0.0:
-            lo = y
-        else:
-            hi = y
-        yn = y - g / dg if dg < 0.0 else 0.5 * (lo + hi)
-        if not lo < yn < hi:
-            yn = 0.5 * (lo + hi)
-        if hi - lo < 1e-9:
-            return yn
-        y = yn
-    return y
 
 
 class Hand:
@@ -145,6 +111,7 @@ class Hand:
         self._h = 0.0
         for f in self.fingers:
             f.clear_contact()
+        self._unload()
 
     def place(self, kind: str, distance_mm=None, trial_seed: int | None = None, scene_id: int = 0) -> None:
         """Put an object (or none) in the hand's reach; per-trial properties from trial_seed."""
@@ -229,6 +196,12 @@ class Hand:
         self._slip_v = 0.0
         for f in self.fingers:
             f.clear_contact()
+        self._unload()
+
+    def _unload(self) -> None:
+        if self.real:
+            for f in self.fingers:
+                f.load_n = 0.0
 
     # ------------------------------------------------------------ dynamics
     def _arm_accel(self) -> float:
@@ -379,7 +352,8 @@ class Hand:
                 self._drop()
                 return
             m = self.mass
-            excess = m * (self.scene.arm.g_m_s2 + acc) - self.mu * (a + b + c)
+            weight = m * (self.scene.arm.g_m_s2 + acc)
+            excess = weight - self.mu * (a + b + c)
             v = self._slip_v
             if excess > 0.0 or v > 0.0:
                 v += excess / m * self.dt
@@ -389,6 +363,12 @@ class Hand:
                 self.slip_mm += v * self.dt * 1000.0
                 if self.slip_mm > self.scene.arm.slip_drop_mm:
                     self._drop()
+                    return
+            if self.real and self.scene.arm.finger_load:
+                cap = self.mu * (a + b + c)  # friction carries at most mu N, either way (upwards: not a slip)
+                share_load(self.fingers, (a, b, c), cap if self._slip_v > 0.0 else max(-cap, min(weight, cap)))
+        elif self.real:
+            self._unload()  # on the table: the table carries the weight
 
     def _check_rest(self) -> None:
         """A repetition ends when the finger is back at rest; the next one gets a new scatter gain.

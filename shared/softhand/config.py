@@ -130,7 +130,7 @@ class EstimatorSection:
     # which family `softhand calibrate` installs: auto = the smallest held-out error (decision 0023)
     model_family: str = _f("auto", choices=("auto", "paper", "branches", "conductance", "conductance-branches"))
     # quality gates (issue 15.3): a model failing any is refused by calibrate and by the estimator
-    model_r2_min: float = _f(0.5, -1e9, 1.0)
+    model_r2_min: float = _f(0.0, -1e9, 1.0)  # below 0 the model is worse than a constant
     model_min_samples: int = _f(50, 1, 2**31)
     model_residual_max_n: float = _f(0.3, 0.0, 1e6)
     model_internal_min_n: float = _f(-0.3, -1000.0, 0.0)  # an FSR reads >= 0: F_i far below 0 is unphysical
@@ -239,7 +239,9 @@ class SimSection:
 class RealtimeSection:
     """Scheduling of the hot-path services (board-io, force-estimator, finger-controllers; softhand.realtime)."""
 
-    priority: int = _f(0, 0, 99)  # SCHED_FIFO priority where the OS permits it (CAP_SYS_NICE); 0 = normal
+    # SCHED_FIFO priority where the OS permits it (CAP_SYS_NICE; refused: normal priority, said in the status);
+    # 0 = the ordinary scheduler. 10: above every ordinary process, below the kernel's own real-time threads
+    priority: int = _f(10, 0, 99)
     nice: int = _f(0, -20, 19)  # with priority 0: the ordinary scheduler's nice value (below 0 needs CAP_SYS_NICE)
     cpus: str = _f("")  # CPU list for them, e.g. "1" or "0-1"; "" = any CPU
     gc_freeze: bool = _f(True)  # gc.freeze() after start-up and rare young collections

@@ -17,9 +17,11 @@ Trial seeds use common random numbers: trial k of an object draws the same cup
 (yield force) at every set-point and for every controller, so the set-points and
 controllers are compared on the same population of cups (paired comparison).
 
-The options (objects, forces, trials, the baselines, preshape, shake, kp/ki overrides) are
+The options (objects, forces, trials, the baselines, preshape, shake, kp/ki overrides, the policy) are
 declared once, with defaults and help, in softhand.experiment_config.SafeGraspConfig
 (`softhand experiment safe-grasp --help`); `options()` adds the timings derived from them.
+`policy`: fixed (the set-points and baselines) | adaptive (softhand.policy: one grasp for every object,
+`trials` per object, metrics.adaptive) | both (fixed, then adaptive on the same cups, in one run).
 """
 
 from __future__ import annotations
@@ -31,7 +33,9 @@ import numpy as np
 
 from softhand.experiment_config import SafeGraspConfig
 
+from .. import adaptive_tables as AT
 from .. import tables as T
+from . import safe_grasp_policy as P
 
 log = logging.getLogger("supervisor.safe_grasp")
 
@@ -157,19 +161,22 @@ def grasp_duty(sup, duties: list[float], o: dict) -> dict:
             "force_n": [float(s.force_contact_n) if s is not None else float("nan") for s in states], "faults": []}
 
 
-def lift_and_judge(sup, o: dict, seed: int) -> dict:
-    """Lift 30 cm, shake, and read what happened (sim truth; the operator on a real hand)."""
+def lift_and_judge(sup, o: dict, seed: int, tick=None) -> dict:
+    """Lift 30 cm, shake, and read what happened (sim truth; the operator on a real hand).
+
+    `tick` (the adaptive policy's hold step) is called on every poll while the arm moves."""
     if not sup.is_sim:
         sup.prompt("Lift the hand 30 cm and shake it randomly, then answer.")
         ans = (sup.prompt("Outcome: d = dropped, f = deformed, b = broken (several allowed), "
                           "Enter = held intact: ") or "").lower()
         return {"dropped": "d" in ans, "deformed": "f" in ans, "broken": "b" in ans, "lifted": True,
                 "max_squeeze_n": float("nan"), "slip_mm": float("nan"), "true_force_n": [float("nan")] * 3}
+    tk = tick or (lambda: None)
     sup.action("lift-shake", height_m=0.3, shake_s=o["shake_s"], seed=int(seed % (2**62)))
-    started = sup.wait_for(lambda: (t := sup.truth()) is not None and (t.shaking or t.dropped), 3.0)
+    started = sup.wait_for(lambda: (tk(), (t := sup.truth()) is not None and (t.shaking or t.dropped))[1], 3.0)
     if started:
-        sup.wait_for(lambda: (t := sup.truth()) is not None and not t.shaking, o["shake_s"] + 5.0)
-    sup.sleep(0.1)
+        sup.wait_for(lambda: (tk(), (t := sup.truth()) is not None and not t.shaking)[1], o["shake_s"] + 5.0)
+    sup.wait_for(lambda: (tk(), False)[1], 0.1)
     t = sup.truth()
     out = {"dropped": bool(t.dropped), "deformed": bool(t.deformed), "broken": bool(t.broken),
            "lifted": bool(t.lifted), "max_squeeze_n": float(t.max_squeeze_n), "slip_mm": float(t.slip_mm),
@@ -209,6 +216,7 @@ def vented_fingers(sup, active_mode: str) -> list[int]:
 
 
 ABORTED: list[dict] = []  # trials redone because a controller vented on its own (metrics.aborted_trials)
+POLICY_LOG: list[dict] = []  # the adaptive policy's summary per trial (metrics.adaptive_trials)
 MAX_ATTEMPTS = 3
 
 
@@ -240,17 +248,23 @@ def _attempt(sup, obj, target_n, k, controller, o, duties):
     t0 = time.monotonic()
     sup.place(obj, trial_seed=ts)
     t1 = time.monotonic()
-    mode = "force" if controller == "force" else "duty"
+    mode = "force" if controller in ("force", "adaptive") else "duty"
+    pol = None
     if controller == "force":
         g = grasp_force(sup, target_n, o)
+    elif controller == "adaptive":
+        g, pol = P.grasp_adaptive(sup, o)
     else:
         g = grasp_duty(sup, duties, o)
     vented = vented_fingers(sup, mode)
     t2 = time.monotonic()
     j = None
     if not vented:
-        j = lift_and_judge(sup, o, ts)
+        j = lift_and_judge(sup, o, ts, tick=pol.tick if pol is not None else None)
         vented = vented_fingers(sup, mode)
+    if pol is not None:
+        target_n = pol.policy.force_n
+        POLICY_LOG.append({"object": obj, "trial": k, "trial_seed": ts, **pol.policy.summary()})
     t3 = time.monotonic()
     release(sup, o)
     t4 = time.monotonic()
@@ -259,7 +273,7 @@ def _attempt(sup, obj, target_n, k, controller, o, duties):
              "slip_mm": float("nan"), "true_force_n": [float("nan")] * 3}
     PHASES.append({"place": t1 - t0, "grasp": t2 - t1, "lift_shake": t3 - t2, "release": t4 - t3})
     note = "; ".join(filter(None, [j.get("note", ""), *g.get("faults", [])]))
-    if controller == "force" and not g["reached"]:
+    if controller in ("force", "adaptive") and not g["reached"]:
         note = "; ".join(filter(None, ["target not reached before the lift", note]))
     tr = T.Trial(obj, float(target_n), k, ts, controller=controller, reached=g["reached"], settle_s=g["settle_s"],
                  dropped=j["dropped"], deformed=j["deformed"], broken=j["broken"], lifted=j["lifted"],
@@ -297,6 +311,11 @@ def summarize(trials: list[T.Trial], o: dict, fixed_duty=None, fixed_desc: str =
                   "eggshell": "never broke, not even at 4 N"},
     }
     m["aborted_trials"] = list(ABORTED)
+    if any(t.controller == "adaptive" for t in trials):
+        m["adaptive"] = AT.adaptive_rows(trials, objs)
+        m["adaptive_trials"] = list({(p["object"], p["trial"]): p for p in POLICY_LOG}.values())
+        if rows:
+            m["adaptive_versus"] = AT.adaptive_versus(m["adaptive"], rows)
     if PHASES:
         m["phase_mean_s"] = {k: round(float(np.mean([p[k] for p in PHASES])), 3) for k in PHASES[0]}
         m["trial_mean_s"] = round(float(np.mean([sum(p.values()) for p in PHASES])), 3)
@@ -311,6 +330,9 @@ def summarize(trials: list[T.Trial], o: dict, fixed_duty=None, fixed_desc: str =
 def report_md(m: dict, o: dict) -> str:
     rows, best = m["table"], m["best"]
     objs = o["objects"]
+    if not rows:  # --policy adaptive: no fixed set-points in this run
+        return "\n".join(["# Safe grasping: the adaptive policy", "", *P.adaptive_md(m),
+                           "Files: `trials.csv` (one row per grasp), `results.json`, `recording.rrd`.", ""])
     L = ["# Safe grasping (paper Table I)", "",
          f"{o['trials']} grasps per object and set-point; finger 3 at the set-point, fingers 1 and 2 at half of it "
          f"each (approach, then PI with kp={o['kp']}, ki={o['ki']}); lift 30 cm and shake {o['shake_s']:.1f} s. "
@@ -343,6 +365,7 @@ def report_md(m: dict, o: dict) -> str:
                                   {float(k): v for k, v in m["mean_final_duty_pct"].items()},
                                   m["baseline_fixed_duty_pct"] or [], objs), "",
               "**Comparison:** " + m.get("comparison_text", ""), ""]
+    L += P.adaptive_md(m)
     L += ["Files: `trials.csv` (one row per grasp), `safe_grasp.png` (bars per object), `results.json`, "
           "`recording.rrd`.", ""]
     return "\n".join(L)
@@ -389,18 +412,23 @@ def run(sup, results, args: SafeGraspConfig) -> None:
     o = options(args, sup.cfg)
     PHASES.clear()
     ABORTED.clear()
-    n_force = len(o["objects"]) * len(o["forces"]) * o["trials"]
-    n_match = len(o["objects"]) * len(o["forces"]) * o["matched_trials"] if o["baseline"] in ("matched", "both") else 0
-    n_fixed = len(o["objects"]) * o["baseline_trials"] if o["baseline"] in ("fixed", "both") else 0
+    POLICY_LOG.clear()
+    fixed_sp = o["policy"] in ("fixed", "both")
+    adaptive = o["policy"] in ("adaptive", "both")
+    n_force = len(o["objects"]) * len(o["forces"]) * o["trials"] if fixed_sp else 0
+    n_match = len(o["objects"]) * len(o["forces"]) * o["matched_trials"] \
+        if fixed_sp and o["baseline"] in ("matched", "both") else 0
+    n_fixed = len(o["objects"]) * o["baseline_trials"] if fixed_sp and o["baseline"] in ("fixed", "both") else 0
+    n_adapt = len(o["objects"]) * o["trials"] if adaptive else 0
     from ..framework import Progress
     from .calibration import ensure_calibrated
 
     results.metrics["calibration"] = ensure_calibrated(sup, results, list(FINGERS))
-    prog = Progress(n_force + n_match + n_fixed, "safe-grasp", stop=sup.stop)
+    prog = Progress(n_force + n_match + n_fixed + n_adapt, "safe-grasp", stop=sup.stop)
     trials: list[T.Trial] = []
     t_start = time.monotonic()
     fixed_duty, fixed_desc = None, ""
-    for ob in o["objects"]:
+    for ob in o["objects"] if fixed_sp else []:
         for f in o["forces"]:
             for k in range(o["trials"]):
                 sup.check()
@@ -410,7 +438,7 @@ def run(sup, results, args: SafeGraspConfig) -> None:
             publish(results, trials, o)
             write_trials(results, trials)
     duties = T.mean_duties(trials)
-    if o["baseline"] in ("matched", "both"):
+    if fixed_sp and o["baseline"] in ("matched", "both"):
         for ob in o["objects"]:
             for f in o["forces"]:
                 if f not in duties:
@@ -422,7 +450,7 @@ def run(sup, results, args: SafeGraspConfig) -> None:
                     prog.step(f"duty {'/'.join(f'{d:.0f}' for d in duties[f])} % {ob} #{k + 1}: " + _outcome_word(tr))
             publish(results, trials, o)
             write_trials(results, trials)
-    if o["baseline"] in ("fixed", "both") and (duties or o["baseline_duty"] is not None):
+    if fixed_sp and o["baseline"] in ("fixed", "both") and (duties or o["baseline_duty"] is not None):
         fixed_duty, fixed_desc = T.fixed_duty_choice(duties, o["baseline_ref_n"], o["baseline_duty"])
         key = o["baseline_ref_n"] if o["baseline_duty"] is None else 0.0  # one row per object
         for ob in o["objects"]:
@@ -431,12 +459,21 @@ def run(sup, results, args: SafeGraspConfig) -> None:
                 tr = one_trial(sup, ob, key, k, "duty-fixed", o, fixed_duty)
                 trials.append(tr)
                 prog.step(f"fixed duty {ob} #{k + 1}: " + _outcome_word(tr))
+    for ob in o["objects"] if adaptive else []:
+        for k in range(o["trials"]):
+            sup.check()
+            tr = one_trial(sup, ob, float("nan"), k, "adaptive", o)
+            trials.append(tr)
+            prog.step(f"adaptive {ob} #{k + 1}: final {tr.target_n:.2f} N, " + _outcome_word(tr))
+        publish(results, trials, o, fixed_duty, fixed_desc)
+        write_trials(results, trials)
     m = publish(results, trials, o, fixed_duty, fixed_desc)
     m["wall_s"] = round(time.monotonic() - t_start, 1)
     results.metrics["wall_s"] = m["wall_s"]
     write_trials(results, trials)
     results.report(report_md(m, o))
-    plot(results, m, o)
+    if m["table"]:
+        plot(results, m, o)
 
 
 def write_trials(results, trials) -> None:
