@@ -23,7 +23,7 @@ SERVICES = REPO / "services"
 # physics and the library, so it could move into softhand_services.sim_board and drop these (not done yet)
 ALLOWED_CROSSINGS: set[tuple[str, str]] = set()  # none: hardness reads the finger length from the sim-board's status
 TESTS_OF_TOOLS = {"tests/test_tools_sweep.py", "tests/test_grasp_loop.py",  # tools/sim_loop, grasp_loop: the same crossing
-                  "tests/supervisor/test_safe_grasp.py"}
+                  "tests/supervisor/test_safe_grasp.py", "tests/package/test_hand_api.py"}
 LIB_USES_SERVICE: set[tuple[str, str]] = set()  # none: `softhand doctor` and board-io share softhand.hardware
 
 
