@@ -26,7 +26,7 @@ def test_parse_cpus():
 def test_config_section_validated():
     cfg = hand_from_dict({"realtime": {"priority": 10, "cpus": "0-1", "gc_freeze": False}})
     assert (cfg.realtime.priority, cfg.realtime.cpus, cfg.realtime.gc_freeze) == (10, "0-1", False)
-    assert hand_from_dict({}).realtime.priority == 10 and hand_from_dict({}).realtime.gc_freeze
+    assert hand_from_dict({}).realtime.priority == 0 and hand_from_dict({}).realtime.gc_freeze
     with pytest.raises(ConfigError, match="realtime.cpus"):
         hand_from_dict({"realtime": {"cpus": "one"}})
     with pytest.raises(ConfigError, match="realtime.priority"):

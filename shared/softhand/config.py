@@ -240,8 +240,9 @@ class RealtimeSection:
     """Scheduling of the hot-path services (board-io, force-estimator, finger-controllers; softhand.realtime)."""
 
     # SCHED_FIFO priority where the OS permits it (CAP_SYS_NICE; refused: normal priority, said in the status);
-    # 0 = the ordinary scheduler. 10: above every ordinary process, below the kernel's own real-time threads
-    priority: int = _f(10, 0, 99)
+    # 0 = the ordinary scheduler (the default: under a garbage flood on a loaded host, FIFO services starved
+    # the router and the test's own session). 10: above every ordinary process, below the kernel's RT threads
+    priority: int = _f(0, 0, 99)
     nice: int = _f(0, -20, 19)  # with priority 0: the ordinary scheduler's nice value (below 0 needs CAP_SYS_NICE)
     cpus: str = _f("")  # CPU list for them, e.g. "1" or "0-1"; "" = any CPU
     gc_freeze: bool = _f(True)  # gc.freeze() after start-up and rare young collections
