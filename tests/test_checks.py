@@ -22,7 +22,7 @@ SERVICES = REPO / "services"
 # themselves (the in-process loop runs the sim-board's physics and the force-estimator's core together, so it
 # can live neither in softhand nor in one service)
 ALLOWED_CROSSINGS: set[tuple[str, str]] = set()  # none: hardness reads the finger length from the sim-board's status
-TESTS_OF_TOOLS = {"tests/test_tools_sweep.py"}
+TESTS_OF_TOOLS = {"tests/test_tools_sweep.py", "tests/test_grasp_loop.py"}  # tools/sim_loop, grasp_loop: the same crossing
 LIB_USES_SERVICE: set[tuple[str, str]] = set()  # none: `softhand doctor` and board-io share softhand.hardware
 
 
@@ -104,6 +104,13 @@ def test_tests_and_tools_import_packages_and_their_own_helpers_only():
                 if p.parent not in homes and not (top == "tests" and REPO / "tests" in homes):
                     bad.append(f"{p.relative_to(REPO)}: {m}")
     assert not bad, bad
+
+
+def test_no_module_of_the_library_or_the_services_is_over_500_lines():
+    """One job per file (issue 13): a module that grows past 500 lines is split, its pieces re-exported."""
+    long = {str(p.relative_to(REPO)): n for root in (LIB, SERVICES) for p in _py(root)
+            if (n := len(p.read_text().splitlines())) > 500}
+    assert not long, long
 
 
 def test_nobody_edits_sys_path():

@@ -33,7 +33,9 @@ import numpy as np
 
 from softhand.experiment_config import SafeGraspConfig
 
+from .. import adaptive_tables as AT
 from .. import tables as T
+from . import safe_grasp_policy as P
 
 log = logging.getLogger("supervisor.safe_grasp")
 
@@ -45,7 +47,6 @@ SHAKE_S = 1.0
 #: out of reach (e.g. 4 N on a cup that has yielded); the grasp is lifted as it is ("target not reached")
 SATURATED_S = 1.0
 PHASES: list[dict] = []  # wall time of each trial's phases (this process), for metrics.phase_mean_s
-POLICY_INDENT_TEXT = "1 mm (PolicyParams.indent_mm)"
 
 
 # ------------------------------------------------------------------ options
@@ -160,89 +161,6 @@ def grasp_duty(sup, duties: list[float], o: dict) -> dict:
             "force_n": [float(s.force_contact_n) if s is not None else float("nan") for s in states], "faults": []}
 
 
-class _PolicyDriver:
-    """softhand.policy.AdaptiveGrasp on the supervisor: observe the fingers, command on change."""
-
-    def __init__(self, sup, o: dict):
-        from softhand.policy import AdaptiveGrasp
-
-        self.sup, self.o = sup, o
-        self.policy = AdaptiveGrasp(adaptive_params(sup, o))
-        self.last = None
-
-    def observe(self):
-        from softhand.policy import FingerObs
-
-        out = {}
-        for i in FINGERS:
-            s, c = self.sup.state(i), self.sup.control(i)
-            if s is None or c is None:
-                return None
-            out[i] = FingerObs(s.force_contact_n, s.bend_deg, s.contact, c.mode, s.slip_events)
-        return out
-
-    def command(self, targets, mode):
-        for i, f in targets.items():
-            self.sup.command(i, mode, target_n=f, kp=self.o["kp"], ki=self.o["ki"])
-
-    def tick(self) -> None:
-        obs = self.observe()
-        if obs:
-            d = self.policy.step(time.monotonic(), obs)
-            if d.targets:
-                self.command(d.targets, d.mode)
-            self.last = d
-
-
-def adaptive_params(sup, o: dict):
-    """PolicyParams from the hand config and this run's calibration (residual std per finger)."""
-    from softhand.policy import PolicyParams
-
-    res = {}
-    for i in FINGERS:
-        try:
-            from softhand.fitting import load_model
-
-            res[i] = float(load_model(sup.cfg.calibration_path(i), i).residual_std_n)
-        except Exception:  # no model file: PolicyParams' default residual
-            pass
-    return PolicyParams.from_config(sup.cfg, res)
-
-
-def grasp_adaptive(sup, o: dict):
-    """The adaptive policy's touch and set phases (softhand.policy); returns (grasp dict, driver)."""
-    from softhand.policy import run_adaptive
-
-    drv = _PolicyDriver(sup, o)
-    if o["preshape_pct"] > 0:
-        for i in FINGERS:
-            sup.command(i, "duty", duty_pct=o["preshape_pct"])
-        sup.sleep(0.06)
-    t0 = time.monotonic()
-
-    def sleep(s):
-        sup.check()
-        sup.sleep(s)
-
-    def until(d):
-        cs = [sup.control(i) for i in FINGERS]
-        if any(c is not None and c.fault for c in cs):
-            return True  # a safety vent: lift as it is, or the caller redoes the trial
-        return d.ready
-
-    d = run_adaptive(drv.policy, drv.observe, drv.command, until=until, sleep=sleep,
-                     timeout_s=2.0 * drv.policy.params.phase_timeout_s + 2.0)
-    drv.last = d
-    reached = d.ready and drv.policy.log[-1][2] == "on target"
-    cs = [sup.control(i) for i in FINGERS]
-    states = [sup.state(i) for i in FINGERS]
-    g = {"reached": reached, "settle_s": time.monotonic() - t0 if reached else float("nan"),
-         "duty_pct": [float(c.duty_pct) if c is not None else float("nan") for c in cs],
-         "force_n": [float(s.force_contact_n) if s is not None else float("nan") for s in states],
-         "faults": [c.fault for c in cs if c is not None and c.fault]}
-    return g, drv
-
-
 def lift_and_judge(sup, o: dict, seed: int, tick=None) -> dict:
     """Lift 30 cm, shake, and read what happened (sim truth; the operator on a real hand).
 
@@ -335,7 +253,7 @@ def _attempt(sup, obj, target_n, k, controller, o, duties):
     if controller == "force":
         g = grasp_force(sup, target_n, o)
     elif controller == "adaptive":
-        g, pol = grasp_adaptive(sup, o)
+        g, pol = P.grasp_adaptive(sup, o)
     else:
         g = grasp_duty(sup, duties, o)
     vented = vented_fingers(sup, mode)
@@ -394,10 +312,10 @@ def summarize(trials: list[T.Trial], o: dict, fixed_duty=None, fixed_desc: str =
     }
     m["aborted_trials"] = list(ABORTED)
     if any(t.controller == "adaptive" for t in trials):
-        m["adaptive"] = T.adaptive_rows(trials, objs)
+        m["adaptive"] = AT.adaptive_rows(trials, objs)
         m["adaptive_trials"] = list({(p["object"], p["trial"]): p for p in POLICY_LOG}.values())
         if rows:
-            m["adaptive_versus"] = T.adaptive_versus(m["adaptive"], rows)
+            m["adaptive_versus"] = AT.adaptive_versus(m["adaptive"], rows)
     if PHASES:
         m["phase_mean_s"] = {k: round(float(np.mean([p[k] for p in PHASES])), 3) for k in PHASES[0]}
         m["trial_mean_s"] = round(float(np.mean([sum(p.values()) for p in PHASES])), 3)
@@ -413,7 +331,7 @@ def report_md(m: dict, o: dict) -> str:
     rows, best = m["table"], m["best"]
     objs = o["objects"]
     if not rows:  # --policy adaptive: no fixed set-points in this run
-        return "\n".join(["# Safe grasping: the adaptive policy", "", *_adaptive_md(m),
+        return "\n".join(["# Safe grasping: the adaptive policy", "", *P.adaptive_md(m),
                            "Files: `trials.csv` (one row per grasp), `results.json`, `recording.rrd`.", ""])
     L = ["# Safe grasping (paper Table I)", "",
          f"{o['trials']} grasps per object and set-point; finger 3 at the set-point, fingers 1 and 2 at half of it "
@@ -447,24 +365,10 @@ def report_md(m: dict, o: dict) -> str:
                                   {float(k): v for k, v in m["mean_final_duty_pct"].items()},
                                   m["baseline_fixed_duty_pct"] or [], objs), "",
               "**Comparison:** " + m.get("comparison_text", ""), ""]
-    L += _adaptive_md(m)
+    L += P.adaptive_md(m)
     L += ["Files: `trials.csv` (one row per grasp), `safe_grasp.png` (bars per object), `results.json`, "
           "`recording.rrd`.", ""]
     return "\n".join(L)
-
-
-def _adaptive_md(m: dict) -> list[str]:
-    if not m.get("adaptive"):
-        return []
-    L = ["## Adaptive grasp (softhand.policy, one command for every object)", "",
-         f"{m['adaptive'][0]['trials']} grasps per object. Touch at the floor force, the object's stiffness from "
-         "bend against force since the first contact, start at half the force that would indent it by "
-         f"{POLICY_INDENT_TEXT}, raise on each slip event (bounded by that force and the hand's limit). "
-         "Same trial seeds (the same cups) and outcome rules as the fixed set-points. Brackets: 95 % Wilson "
-         "interval.", "", T.adaptive_markdown(m["adaptive"]), ""]
-    if m.get("adaptive_versus"):
-        L += [T.adaptive_versus_markdown(m["adaptive_versus"]), ""]
-    return L
 
 
 def plot(results, m: dict, o: dict) -> None:
