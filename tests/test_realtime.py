@@ -72,3 +72,12 @@ def test_after_startup_freezes_and_counts_collections():
             gc.callbacks.remove(watch)
         gc.unfreeze()
         gc.set_threshold(*old)
+
+
+def test_nice_and_priority_from_the_environment_accept_off_and_ignore_garbage(monkeypatch):
+    """SOFTHAND_NICE=off (the launcher's and the multihost tests' way to say 'leave it') is 0, never a crash."""
+    for text, want in (("off", 0), ("OFF", 0), ("", 0), ("5", 5), ("-3", -3), ("ten", 0)):
+        monkeypatch.setenv(realtime.ENV_NICE, text)
+        assert realtime.int_setting(None, "nice", realtime.ENV_NICE) == want, text
+    monkeypatch.setenv(realtime.ENV_PRIORITY, "off")
+    assert realtime.int_setting(None, "priority", realtime.ENV_PRIORITY) == 0

@@ -58,13 +58,26 @@ def _setting(cfg, name: str, env: str, default):
     return getattr(cfg, name, default) if cfg is not None else default
 
 
+def int_setting(cfg, name: str, env: str) -> int:
+    """An integer setting (env var over config); `off` or empty is 0, anything else not an integer
+    is reported and ignored (0), so a mistyped variable never stops a service."""
+    v = _setting(cfg, name, env, 0)
+    if isinstance(v, str) and v.lower() == "off":
+        return 0
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        log.warning("%s=%r is not an integer (or 'off'): ignored", env if os.environ.get(env) else name, v)
+        return 0
+
+
 def apply_scheduling(rt_cfg) -> dict[str, str]:
     """Priority and CPU mask of this process (its calling thread and every thread it starts later).
 
     Returns what was applied, for the service's status (`sched`, `cpus`): `fifo:N`, or `other`
     with the reason a priority was not given."""
     info: dict[str, str] = {}
-    prio = int(_setting(rt_cfg, "priority", ENV_PRIORITY, 0))
+    prio = int_setting(rt_cfg, "priority", ENV_PRIORITY)
     if prio > 0:
         prio = min(prio, os.sched_get_priority_max(os.SCHED_FIFO))
         try:
@@ -75,7 +88,7 @@ def apply_scheduling(rt_cfg) -> dict[str, str]:
             log.info("real-time priority %d refused (%s): running at normal priority", prio, e.strerror or e)
     else:
         info["sched"] = "other"
-    nice = int(_setting(rt_cfg, "nice", ENV_NICE, 0))
+    nice = int_setting(rt_cfg, "nice", ENV_NICE)
     if nice and not info["sched"].startswith("fifo"):  # a nice value means nothing to a SCHED_FIFO thread
         try:
             os.setpriority(os.PRIO_PROCESS, 0, nice)  # Linux: this thread, inherited by the ones it starts
