@@ -28,7 +28,8 @@ import pytest
 from softhand.testing import free_port
 
 REPO = Path(__file__).resolve().parents[2]
-pytestmark = [pytest.mark.package, pytest.mark.timeout(400)]
+# extended: builds the wheel and a fresh venv (tens of seconds); CI runs it in its second step
+pytestmark = [pytest.mark.package, pytest.mark.extended, pytest.mark.timeout(400)]
 
 
 def _cache_dir() -> Path:

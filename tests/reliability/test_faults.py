@@ -54,8 +54,14 @@ def _check(rig, fault, results):
                              f"({[r.__dict__ for r in results]})")
 
 
+# half of the fast subset runs by default, the other half in CI's second step (`extended`), to keep the
+# default suite under its 10 minutes; each fault kind (kill -9, SIGSTOP, stop-and-continue) is in both
+DEFAULT_FAULTS = ("kill9:finger-controller-3", "kill9:board-io", "sigstop:board-io", "stopcont:finger-controller-3")
+
+
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("name", list(FAST))
+@pytest.mark.parametrize("name", [n if n in DEFAULT_FAULTS else pytest.param(n, marks=pytest.mark.extended)
+                                  for n in FAST])
 def test_fault_fast(rig_factory, name):
     fault = FAST[name]
     rig = rig_factory()
