@@ -162,11 +162,16 @@ def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id,
 
     # -- kill board-io: the firmware's own watchdog vents every valve, seen on the pins in sim/truth
     cmd_pub = [s.declare_publisher(keys.cmd(i)) for i in C.FINGERS]
-    # idle first: board-io holds a finger the board's watchdog vented until its controller sends 0;
-    # commanded again while not open (a stale-state vent on a stalled machine idles a controller)
-    for p in cmd_pub:
-        p.put(C.FingerCmd(mode="idle", source="test").encode())
-    time.sleep(0.3)
+    last = {}  # the latest finger/<i>/control and board/status: what a finger that never opens was latched on
+    watch = [s.declare_subscriber(k, lambda smp, k=k: last.__setitem__(k, smp.payload.to_bytes()))
+             for k in [*(keys.control(i) for i in C.FINGERS), keys.board_status]]
+    # reset, then idle: the experiments above may leave a latch (a plausibility fault in a controller, a
+    # board-io hold after a stall); an operator resets it, and board-io re-arms a finger on its controller's 0.
+    # Commanded again while not open (a stale-state vent on a stalled machine idles a controller)
+    for mode in ("reset", "idle"):
+        for p in cmd_pub:
+            p.put(C.FingerCmd(mode=mode, source="test").encode())
+        time.sleep(0.3)
     hit = None
     for _ in range(10):
         n0 = len(truth.items)
@@ -175,7 +180,14 @@ def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id,
         hit = truth.wait(lambda t: all(d > 25.0 for d in t.duty_pct), 1.0, n0)
         if hit is not None:
             break
-    assert hit is not None, f"valves never opened: {truth.items[-1:]}"
+    if hit is None:
+        ctl = [C.FingerControl.decode(last[keys.control(i)]) for i in C.FINGERS if keys.control(i) in last]
+        bs = C.BoardStatus.decode(last[keys.board_status]) if keys.board_status in last else None
+        raise AssertionError(f"valves never opened: {truth.items[-1:]}; controllers "
+                             f"{[(c.finger, c.mode, c.fault, c.event) for c in ctl]}; board-io "
+                             f"{bs and (bs.held, bs.board_trip, bs.sensor_fault, bs.sensor_fault_reason)}")
+    for w in watch:
+        w.undeclare()
     time.sleep(0.3)
     with truth.lock:
         assert any(t.valve_pin != [0, 0, 0] for _, t in truth.items[hit[0]:]), "sim/truth shows no pin high"
