@@ -21,7 +21,10 @@ SERVICES = REPO / "services"
 # known crossings, kept visible: three tests import tools/ modules (sim_loop, robustness_sweep, grasp_loop)
 # through sys.path. With the estimator core now in softhand.estimator, sim_loop needs only the sim-board's
 # physics and the library, so it could move into softhand_services.sim_board and drop these (not done yet)
-ALLOWED_CROSSINGS: set[tuple[str, str]] = set()  # none: hardness reads the finger length from the sim-board's status
+# hand-core runs the chain's own service classes as nodes of one process (docs/decisions/0025); nothing else crosses
+# (hardness reads the finger length from the sim-board's status)
+ALLOWED_CROSSINGS: set[tuple[str, str]] = {("hand_core", "board_io"), ("hand_core", "force_estimator"),
+                                           ("hand_core", "finger_controller")}
 TESTS_OF_TOOLS = {"tests/test_tools_sweep.py", "tests/test_grasp_loop.py",  # tools/sim_loop, grasp_loop: the same crossing
                   "tests/supervisor/test_safe_grasp.py", "tests/package/test_hand_api.py"}
 LIB_USES_SERVICE: set[tuple[str, str]] = set()  # none: `softhand doctor` and board-io share softhand.hardware

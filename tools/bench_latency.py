@@ -384,6 +384,10 @@ def main() -> int:
                     help="settings compared side by side in this one run, alternating --repeat times per rate: "
                          "'NAME:ENV=V ENV2=V2;NAME2:...' (e.g. 'base:;fifo:SOFTHAND_RT_PRIORITY=10;"
                          "client:SOFTHAND_BUS_MODE=client'), each with the in-process baseline's ratio")
+    ap.add_argument("--colocate", action="store_true",
+                    help="compare the deployments side by side: separate processes, hand-core with the direct "
+                         "in-process hop, hand-core with Zenoh's same-session hop (--variants "
+                         f"'{COLOCATE_VARIANTS}'), each beside the in-process baseline; ratios against the first")
     ap.add_argument("--profile", default=None, metavar="DIR",
                     help="py-spy (collapsed stacks, native frames) and perf stat of each service during the "
                          "window, into DIR (tools/profile_summary.py DIR prints where the time goes)")
@@ -403,7 +407,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="softhand-lat-") as td:
         tmp = Path(td)
         sec = [x.strip() for x in a.security.split(",")]
-        variants = parse_variants(a.variants) if a.variants else None
+        variants = parse_variants(a.variants or COLOCATE_VARIANTS) if a.variants or a.colocate else None
         for rate in [int(x) for x in a.rates.split(",")]:
             if variants and not a.no_bus:
                 res["runs"].append(compare_variants(rate, a, tmp, variants))
@@ -487,6 +491,11 @@ def security_compare(rate: int, a, tmp: Path, modes: list[str]) -> dict:
         rows.append({"what": "on / off", "n": "", **out["ratio_on_off"]})
     print(bc.table(rows, [("what", "bus"), ("n", "n"), ("p50_us", "p50 µs"), ("p90_us", "p90 µs"), ("p99_us", "p99 µs")]))
     return out
+
+
+#: docs/decisions/0025: the chain as 5 processes, as hand-core (direct calls), as hand-core (same-session Zenoh)
+COLOCATE_VARIANTS = ("separate:SOFTHAND_COLOCATE=0;colocated:SOFTHAND_COLOCATE=1 SOFTHAND_COLOCATE_HOP=direct;"
+                     "colocated-session:SOFTHAND_COLOCATE=1 SOFTHAND_COLOCATE_HOP=session")
 
 
 def parse_variants(text: str) -> list[tuple[str, dict[str, str]]]:
@@ -588,7 +597,12 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
         if v.size:
             pv["ratio_p50_vs_plain"] = round(pv["p50_us"] / base_plain["p50_us"], 2)
             pv["ratio_p50_vs_msgpack"] = round(pv["p50_us"] / base_mp["p50_us"], 2)
+        first = out["pooled"].get(variants[0][0]) if name != variants[0][0] else None
+        if first is not None and v.size and first.get("p50_us"):  # this variant against the first, same run
+            pv["vs_first"] = {k: round(pv[k] / first[k], 2) for k in ("p50_us", "p99_us", "cpu_hand_services_pct")
+                              if pv.get(k) and first.get(k)}
         out["pooled"][name] = pv
+        pv["vs_first_txt"] = " / ".join(f"{x:g}x" for x in pv.get("vs_first", {}).values())
         rows.append({"what": name, **pv, "load": f"{pv['loadavg'][0]:g}-{pv['loadavg'][1]:g}"})
     print(f"\n## {rate} Hz, variants side by side (pooled over {a.repeat} alternations)")
     rows.append({"what": "in-process baseline", **base_plain})
@@ -598,6 +612,7 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
                           ("unanswered", "unanswered"), ("ratio_p50_vs_plain", "p50 / plain"),
                           ("cpu_hand_services_pct", "CPU hand %"), ("cpu_sim_board_pct", "CPU sim %"),
                           ("ctx_hand_per_frame", "ctx sw/frame"),
+                          ("vs_first_txt", f"p50 / p99 / CPU vs {variants[0][0]}"),
                           ("load", "load avg")]))
     print("\nstage p50 (µs, median over repetitions):")
     print(bc.table([{"what": n, **out["pooled"][n]["stage_p50_us"]} for n, _ in variants],

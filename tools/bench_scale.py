@@ -12,6 +12,11 @@ frames answered later than one period, the controllers' own deadline misses and
 the sim-boards' stalls (status/<service> counters, deltas over the window).
 
     .venv/bin/python tools/bench_scale.py --hands 1,2,4,8 --seconds 30 --label before
+    .venv/bin/python tools/bench_scale.py --deployments separate,colocated --cpu-rates 60 --hands 1,2,4,8
+
+`--deployments separate,colocated` runs every N (and every --cpu-rates rate) both ways, one after the
+other in this one run: the chain as 5 processes per hand, or as one hand-core process per hand
+(SOFTHAND_COLOCATE=1; docs/decisions/0025), with the ratios colocated / separate.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ import time
 from pathlib import Path
 
 import bench_common as bc
-from bench_latency import analyse
+from bench_latency import analyse, env_set
 from softhand.contract import Keys, ServiceStatus
 
 
@@ -133,7 +138,7 @@ def run(n_hands: int, rate: int, seconds: float, warmup_s: float, zenoh_config: 
         "pss_total_mb": round(sum(x for x in pss.values() if x), 1),
         "rss_by_kind_mb": {k: round(sum(rss[p] for p in rss if p.split("/", 1)[-1].startswith(k)) /
                                     max(1, sum(1 for p in rss if p.split("/", 1)[-1].startswith(k))), 1)
-                           for k in ("router", "sim-board", "board-io", "force-estimator", "finger-controller")},
+                           for k in ("router", "sim-board", "board-io", "force-estimator", "finger-controller", "hand-core")},
         "latency_p50_us_by_hand": [x["e2e"].get("p50_us") for x in lat],
         "latency_p99_us_by_hand": [x["e2e"].get("p99_us") for x in lat],
         "latency_p50_us_worst": max((x["e2e"].get("p50_us", 0) for x in lat), default=None),
@@ -148,6 +153,24 @@ def run(n_hands: int, rate: int, seconds: float, warmup_s: float, zenoh_config: 
         "loadavg_during": load, "loadavg_end": bc.loadavg(),
     }
     return res
+
+
+#: how a hand's chain is placed (docs/decisions/0025): the environment each deployment runs under
+DEPLOYMENTS = {"separate": {"SOFTHAND_COLOCATE": "0"},
+               "colocated": {"SOFTHAND_COLOCATE": "1", "SOFTHAND_COLOCATE_HOP": "direct"},
+               "colocated-session": {"SOFTHAND_COLOCATE": "1", "SOFTHAND_COLOCATE_HOP": "session"}}
+
+
+def _ratios(rows: list[dict], key: str, deps: list[str]) -> None:
+    """Each row's CPU, p50 and p99 against the first deployment's row of the same `key` (same run)."""
+    first = {r[key]: r for r in rows if r.get("deployment") == deps[0] and "start_error" not in r}
+    for r in rows:
+        f = first.get(r.get(key))
+        if f is None or f is r or "start_error" in r:
+            continue
+        parts = [r[k] / f[k] if f.get(k) and r.get(k) is not None else None
+                 for k in ("cpu_hand_services_pct", "latency_p50_us_worst", "latency_p99_us_worst")]
+        r["vs_first"] = " / ".join("-" if x is None else f"{x:.2f}x" for x in parts)
 
 
 def main() -> int:
@@ -167,41 +190,64 @@ def main() -> int:
                     help="stop the --hands series at the first N with a deadline miss, late or unanswered frame")
     ap.add_argument("--label", default="run")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--deployments", default="separate",
+                    help=f"comma list of {', '.join(DEPLOYMENTS)}: each N (and rate) run every way, side by side")
     a = ap.parse_args()
+    deps = [x.strip() for x in a.deployments.split(",") if x.strip()]
+    bad = [x for x in deps if x not in DEPLOYMENTS]
+    if bad:
+        raise SystemExit(f"--deployments: unknown {bad}; known: {', '.join(DEPLOYMENTS)}")
     res = {**bc.header(), "label": a.label, "runs": [], "cpu_by_rate": []}
     with tempfile.TemporaryDirectory(prefix="softhand-scale-") as td:
-        for hz in [int(x) for x in a.cpu_rates.split(",")] if a.cpu_rates else []:
-            d = Path(td) / f"rate{hz}"
+        for hz, dep in [(int(x), d) for x in a.cpu_rates.split(",") for d in deps] if a.cpu_rates else []:
+            d = Path(td) / f"rate{hz}-{dep}"
             d.mkdir()
-            r = run(1, hz, a.seconds, a.warmup_s, a.zenoh_config, d, a.router_per_hand)
+            with env_set(DEPLOYMENTS[dep]):
+                r = run(1, hz, a.seconds, a.warmup_s, a.zenoh_config, d, a.router_per_hand)
+            r["deployment"] = dep
             res["cpu_by_rate"].append(r)
-            print(f"1 hand at {hz} Hz: services {r['cpu_hand_services_pct']}% of one core, sim-board "
+            print(f"1 hand at {hz} Hz, {dep}: services {r['cpu_hand_services_pct']}% of one core, sim-board "
                   f"{r['cpu_sim_board_pct']}%, by kind {r['cpu_by_kind_avg_pct']}, late {r['e2e_later_than_period']}"
                   f"/{r['frames'] * 3}, ctl misses {r['ctl_deadline_misses']}, load {r['loadavg_during']}", flush=True)
         if res["cpu_by_rate"]:
             print()
+            _ratios(res["cpu_by_rate"], "rate_hz", deps)
             print(bc.table(res["cpu_by_rate"], [
-                ("rate_hz", "Hz"), ("cpu_hand_services_pct", "hand services CPU % (sim-board apart)"),
+                ("rate_hz", "Hz"), ("deployment", "deployment"), ("vs_first", f"CPU / p50 / p99 vs {deps[0]}"),
+                ("cpu_hand_services_pct", "hand services CPU % (sim-board apart)"),
                 ("cpu_sim_board_pct", "sim-board CPU %"), ("latency_p50_us_worst", "p50 µs"),
                 ("latency_p99_us_worst", "p99 µs"), ("e2e_later_than_period", "frames > 1 period"),
                 ("unanswered", "unanswered"), ("ctl_deadline_misses", "ctl misses"), ("loadavg_end", "load avg")]))
-        carried, failed = 0, False
-        for n in [int(x) for x in a.hands.split(",")] if a.hands else []:
-            r = run(n, a.rate, a.seconds, a.warmup_s, a.zenoh_config, Path(td), a.router_per_hand)
-            r["no_miss"] = not (r["ctl_deadline_misses"] or r["e2e_later_than_period"] or r["unanswered"])
-            failed = failed or not r["no_miss"]
-            if not failed:  # the largest N below the first that missed
-                carried = n
+        carried, failed = dict.fromkeys(deps, 0), dict.fromkeys(deps, False)
+        for n, dep in [(int(x), d) for x in a.hands.split(",") for d in deps] if a.hands else []:
+            if failed[dep] and a.until_miss:
+                continue
+            d = Path(td) / f"n{n}-{dep}"
+            d.mkdir()
+            with env_set(DEPLOYMENTS[dep]):
+                try:
+                    r = run(n, a.rate, a.seconds, a.warmup_s, a.zenoh_config, d, a.router_per_hand)
+                except RuntimeError as e:  # a stack that does not start is a result too (8 hands, separate)
+                    r = {"hands": n, "start_error": str(e)[:300], "loadavg_end": bc.loadavg(), "frames": 0}
+            r["deployment"] = dep
+            r["no_miss"] = "start_error" not in r and not (
+                r["ctl_deadline_misses"] or r["e2e_later_than_period"] or r["unanswered"])
+            failed[dep] = failed[dep] or not r["no_miss"]
+            if not failed[dep]:  # the largest N below the first that missed
+                carried[dep] = n
             res["runs"].append(r)
-            print(f"{n} hands: {r['processes']} procs, CPU {r['cpu_total_pct']}% ({r['cpu_per_finger_pct']}%/finger), "
+            if "start_error" in r:
+                print(f"{n} hands, {dep}: did not start: {r['start_error']}", flush=True)
+                continue
+            print(f"{n} hands, {dep}: {r['processes']} procs, CPU {r['cpu_total_pct']}% ({r['cpu_per_finger_pct']}%/finger), "
                   f"RSS {r['rss_total_mb']} MB (PSS {r['pss_total_mb']}), p50 worst {r['latency_p50_us_worst']} us, "
                   f"p99 worst {r['latency_p99_us_worst']} us, late {r['e2e_later_than_period']}/{r['frames'] * 3}, "
                   f"unanswered {r['unanswered']}, ctl misses {r['ctl_deadline_misses']}, load {r['loadavg_end']}",
                   flush=True)
-            if a.until_miss and not r["no_miss"]:
-                break
     res["hands_carried_no_miss"] = carried
-    cols = [("hands", "hands"), ("processes", "procs"), ("cpu_total_pct", "CPU total %"),
+    _ratios(res["runs"], "hands", deps)
+    cols = [("hands", "hands"), ("deployment", "deployment"), ("vs_first", f"CPU / p50 / p99 vs {deps[0]}"),
+            ("processes", "procs"), ("cpu_total_pct", "CPU total %"),
             ("cpu_per_finger_pct", "CPU/finger %"), ("rss_total_mb", "RSS MB"), ("pss_total_mb", "PSS MB"),
             ("latency_p50_us_worst", "p50 µs (worst hand)"), ("latency_p99_us_worst", "p99 µs (worst hand)"),
             ("e2e_later_than_period", "frames > 1 period"), ("unanswered", "unanswered"),
@@ -209,8 +255,9 @@ def main() -> int:
     if res["runs"]:
         print()
         print(bc.table(res["runs"], cols + [("no_miss", "no miss"), ("loadavg_end", "load avg")]))
-        print(f"\nhands carried at {a.rate} Hz with no deadline miss, late or unanswered frame: {carried} "
-              f"(of {', '.join(str(r['hands']) for r in res['runs'])} tried)")
+        for dep in deps:
+            print(f"\n{dep}: hands carried at {a.rate} Hz with no deadline miss, late or unanswered frame: "
+                  f"{carried[dep]} (of {', '.join(str(r['hands']) for r in res['runs'] if r['deployment'] == dep)} tried)")
     path = a.json or bc.RESULTS / f"scale-{a.label}.json"
     bc.write_json(path, res)
     print(f"\nwrote {path}")

@@ -49,7 +49,9 @@ def encode_sensor_frame(seq, t_ns, board_us, flex, fsr, pressure, kpa) -> bytes:
 
 
 class BoardIo:
-    def __init__(self, cfg, endpoint: str, port_override: str | None = None, zenoh_config: str | None = None):
+    def __init__(self, cfg, endpoint: str, port_override: str | None = None, zenoh_config: str | None = None,
+                 node: Node | None = None):
+        """`node`: a Node made by the caller (hand-core: one session shared with the other nodes)."""
         self.cfg = cfg
         s = cfg.serial
         self.n = cfg.hand.n_fingers
@@ -67,7 +69,7 @@ class BoardIo:
         self.sens_log = LatencyLog.from_env(".sensors", ("seq", "t_ns", "t_put_ns"))
         self._circuits = [cfg.fingers[i].pressure for i in range(1, self.n + 1)]
 
-        self.node = Node(SERVICE, cfg.hand.id, endpoint, zenoh_config, status_hz=cfg.rates.status_hz)
+        self.node = node or Node(SERVICE, cfg.hand.id, endpoint, zenoh_config, status_hz=cfg.rates.status_hz)
         self.stop = self.node.stop
         self.keys = self.node.keys
         self.pub_sensors = self.node.publisher(TOPICS.sensors)

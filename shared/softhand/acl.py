@@ -34,7 +34,11 @@ DOCS = {
     "operator": "the supervisor and the CLI: commands and scenes",
     "recorder": "records everything, commands nothing",
     **{f"finger-controller-{i}": f"the only writer of finger {i}'s valve duty" for i in FINGERS},
+    "hand-core": "board-io, force-estimator and the finger-controllers co-located in one process and one "
+                 "session (decision 0025): what those five may put, together",
 }
+#: the identities whose rights the co-located hand-core session holds (the nodes it runs)
+HAND_CORE_NODES = ("board-io", "force-estimator", *(f"finger-controller-{i}" for i in FINGERS))
 
 
 def _topic_grants(publisher: str, pattern: str) -> list[tuple[str, str]]:
@@ -57,6 +61,8 @@ def _acl_table() -> dict[str, Grant]:
                 got = (answers if topic.queryable else puts).setdefault(ident, [])
                 if key not in got:
                     got.append(key)
+    for table in (puts, answers):  # hand-core: the union of its nodes' rows, derived, never listed by hand
+        table["hand-core"] = list(dict.fromkeys(k for n in HAND_CORE_NODES for k in table.get(n, ())))
     unknown = (set(puts) | set(answers)) - set(DOCS)
     if unknown:
         raise ValueError(f"topic publishers without a bus identity: {sorted(unknown)}")

@@ -19,7 +19,16 @@ import zenoh
 
 from .contract import ContractError, Keys, ServiceStatus
 from .latency import LatencyLog, read_latency_log
-from .pubsub import TypedPublisher, TypedRing, decoder, query, typed_publisher, typed_subscriber, zenoh_qos
+from .pubsub import (
+    LocalHop,
+    TypedPublisher,
+    TypedRing,
+    decoder,
+    query,
+    typed_publisher,
+    typed_subscriber,
+    zenoh_qos,
+)
 from .session import (
     BUS_MODES,
     ZENOH_DIR,
@@ -32,7 +41,7 @@ from .session import (
 )
 from .topics import TOPICS, Topic
 
-__all__ = ["BUS_MODES", "LIFE_FD_ENV", "ZENOH_DIR", "AlreadyRunning", "LatencyLog", "Node", "RateLimitedLog",
+__all__ = ["BUS_MODES", "LIFE_FD_ENV", "ZENOH_DIR", "AlreadyRunning", "LatencyLog", "LocalHop", "Node", "RateLimitedLog",
            "StopFlag", "TypedPublisher", "TypedRing", "bus_mode", "decoder", "default_endpoint", "free_port",
            "live_services", "make_config", "open_session", "query", "read_latency_log", "setup_logging",
            "typed_publisher", "typed_subscriber", "wait_for_services", "watch_launcher", "zenoh_error_text",
@@ -117,21 +126,27 @@ CALLBACKS_ENV = "SOFTHAND_CALLBACKS"  # `direct`: control-path callbacks in Zeno
 
 
 class Node:
-    """One service's presence on the bus."""
+    """One service's presence on the bus.
+
+    Co-located (hand-core, docs/decisions/0025): several Nodes share one `session` (and `stop`), each with
+    its own token, status and counters; `local` (a LocalHop) makes the hot-path hops direct calls."""
 
     def __init__(self, name: str, hand_id: str, endpoint: str | None = None,
-                 zenoh_config: str | None = None, status_hz: float = 1.0, install_signals: bool = True):
+                 zenoh_config: str | None = None, status_hz: float = 1.0, install_signals: bool = True, *,
+                 session: zenoh.Session | None = None, stop: StopFlag | None = None, local: LocalHop | None = None):
         self.name = name
         self.keys = Keys(hand_id)
         self.endpoint = endpoint or default_endpoint()
         self.log = logging.getLogger(name)
         self.rlog = RateLimitedLog(self.log)
-        self.stop = StopFlag(install_signals)
+        self.stop = stop if stop is not None else StopFlag(install_signals)
+        self.local = local
+        self._own_session = session is None
         self.counters: dict[str, int] = {"bad_msgs": 0}
         # the effective log level: `softhand status` and results.json show what the service really runs with
         self.info: dict[str, object] = {"log_level": logging.getLevelName(logging.getLogger().getEffectiveLevel())}
         self.state = "starting"
-        self.session = self._connect(zenoh_config)
+        self.session = self._connect(zenoh_config) if session is None else session
         self._refuse_duplicate()
         self._token = self.session.liveliness().declare_token(self.keys.alive(name))
         self._status_pub = TypedPublisher(self.session, TOPICS.status, hand_id, service=name)
@@ -157,7 +172,8 @@ class Node:
                 break
             time.sleep(gap_s)
         if held:
-            self.session.close()
+            if self._own_session:
+                self.session.close()
             raise AlreadyRunning(f"{self.name}: {key} is already held by a running service; refusing to start "
                                  f"(two {self.name} would both write)")
 
@@ -182,7 +198,10 @@ class Node:
         when congested; the encoding comes from the topic table when the key is in it.
         """
         if isinstance(key, Topic):
-            return TypedPublisher(self.session, key, self.keys.hand, finger, service)
+            pub = TypedPublisher(self.session, key, self.keys.hand, finger, service)
+            if self.local is not None and self.local.wants(pub.key):
+                pub.local_hop(self.local)
+            return pub
         found = TOPICS.of_key(key)
         enc = zenoh.Encoding(found[0].encoding) if found is not None and found[0].message is not None else None
         if realtime:
@@ -220,10 +239,20 @@ class Node:
             def typed(sample):
                 msg = dec(sample)
                 return cb(msg, sample) if pass_sample else cb(msg)
-            return self.session.declare_subscriber(k, self._handler(self._guard(typed, k), key, direct))
+            return self._declare(k, self._guard(typed, k), key, direct)
         if ring is not None:
             return self.session.declare_subscriber(key, zenoh.handlers.RingChannel(ring))
-        return self.session.declare_subscriber(key, self._handler(self._guard(callback, key), key, direct))
+        return self._declare(key, self._guard(callback, key), key, direct)
+
+    def _declare(self, k: str, fn: Callable, key: str | Topic, direct: bool | None):
+        """A callback subscriber; on a LocalHop key, this process's puts come as direct calls and Zenoh
+        brings only the remote ones (so a foreign writer still meets the same checks)."""
+        hop = self.local
+        if hop is None or not hop.wants(k):
+            return self.session.declare_subscriber(k, self._handler(fn, key, direct))
+        sub = self.session.declare_subscriber(k, self._handler(fn, key, direct), allowed_origin=zenoh.Locality.REMOTE)
+        hop.register(k, fn)
+        return _HoppedSubscriber(sub, hop, fn)
 
     @staticmethod
     def _handler(fn: Callable, key: str | Topic, direct: bool | None):
@@ -281,6 +310,8 @@ class Node:
             self._token.undeclare()
         except Exception:
             pass
+        if not self._own_session:
+            return  # a shared session (hand-core) is closed by its owner, after every node
         try:
             self.session.close()
         except Exception:
@@ -291,6 +322,17 @@ class Node:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class _HoppedSubscriber:
+    """A subscriber whose same-process samples come through a LocalHop: undeclaring stops both."""
+
+    def __init__(self, sub, hop: LocalHop, fn: Callable):
+        self._sub, self._hop, self._fn = sub, hop, fn
+
+    def undeclare(self) -> None:
+        self._hop.unregister(self._fn)
+        self._sub.undeclare()
 
 
 def setup_logging(name: str, level: str | None = None) -> None:

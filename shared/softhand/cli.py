@@ -112,6 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
     _sim_profile(p)
     p.add_argument("--record", default=None, metavar="FILE.rrd", help="also run the recorder into this file (default: none)")
     p.add_argument("--no-router", action="store_true", help="a router already runs at --endpoint (default: start one)")
+    p.add_argument("--colocate", action="store_true",
+                   help="run board-io, force-estimator and the finger-controllers as one process, hand-core "
+                        "(same topics and tokens; the hand config's deploy.colocate says the same; "
+                        "docs/decisions/0025)")
     p.add_argument("--services", default=None, metavar="LIST",
                    help="comma list: start only these services, of " + ", ".join(sorted(SERVICES)) + " (default: all)")
     p.add_argument("--router-config", default=None,

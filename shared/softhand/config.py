@@ -248,6 +248,21 @@ class RealtimeSection:
     gc_freeze: bool = _f(True)  # gc.freeze() after start-up and rare young collections
 
 
+COLOCATE_HOPS = ("direct", "session")
+
+
+@dataclass
+class DeploySection:
+    """Where the hand's services run (docs/decisions/0025-colocated-hand-core.md)."""
+
+    # false: board-io, force-estimator and each finger-controller are processes of their own; true: one
+    # process, hand-core, runs them as nodes on one Zenoh session (`softhand up --colocate` says the same)
+    colocate: bool = _f(False)
+    # hand-core's in-process hop: `direct` (the put calls the subscriber in the putting thread) or
+    # `session` (Zenoh's same-session delivery, on its callback threads)
+    hop: str = _f("direct", choices=COLOCATE_HOPS)
+
+
 @dataclass
 class HandConfig:
     hand: HandSection = field(default_factory=HandSection)
@@ -259,6 +274,7 @@ class HandConfig:
     fingers: dict = field(default_factory=dict)  # int -> FingerSection
     sim: SimSection = field(default_factory=SimSection)
     realtime: RealtimeSection = field(default_factory=RealtimeSection)
+    deploy: DeploySection = field(default_factory=DeploySection)
     source: str = ""
 
     # -------------------------------------------------------------- helpers

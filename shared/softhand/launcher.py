@@ -49,6 +49,12 @@ class Child:
     alive_seen: bool = False
     token: bool = False  # its liveliness token is declared now (as the launcher's session sees it)
     token_since: float = 0.0  # monotonic time of the last PUT
+    holds: tuple[str, ...] = ()  # the liveliness names of a process that runs several nodes (hand-core)
+    present: set[str] = field(default_factory=set)  # which of them are declared now
+
+    @property
+    def tokens(self) -> tuple[str, ...]:
+        return self.holds or (self.name,)
 
 
 def module_available(service: str) -> bool:
@@ -80,7 +86,9 @@ class Stack:
                  out: IO[str] | None = None, restart: bool = True, max_restarts: int = 5,
                  env: dict | None = None, zenoh_config: str | None = None, board: str = "python",
                  sim_profile: str | None = None, router_config: str | None = None,
-                 recorder_args: list[str] | None = None):
+                 recorder_args: list[str] | None = None, colocate: bool | None = None):
+        """`colocate`: the control chain as one hand-core process (None: env SOFTHAND_COLOCATE, else the
+        hand file's deploy.colocate; docs/decisions/0025)."""
         self.endpoint = endpoint
         self.hand_file = hand_file
         self.hand_id = hand_id
@@ -108,10 +116,11 @@ class Stack:
             common += ["--zenoh-config", zenoh_config]
         common += extra_args or []
         run = [sys.executable, "-m", "softhand", "run"]
+        self.colocate = colocate_setting(colocate, hand_file)
         self.children: list[Child] = [
-            Child(n.name, run + [n.service] + common + list(n.args))  # its own args last: they win
+            Child(n.name, run + [n.service] + common + list(n.args), holds=n.holds)  # its own args last: they win
             for n in hand_stack(sim, record, services, router, board=board, sim_profile=sim_profile,
-                                router_config=router_config, recorder_args=recorder_args)]
+                                router_config=router_config, recorder_args=recorder_args, colocate=self.colocate)]
         self._session = None
         self._threads: list[threading.Thread] = []
 
@@ -140,6 +149,7 @@ class Stack:
         child.started_at = time.monotonic()
         child.alive_seen = False
         child.token = False
+        child.present = set()
         t = threading.Thread(target=self._pump, args=(child, child.proc), daemon=True)
         t.start()
 
@@ -151,6 +161,16 @@ class Stack:
             if c.name == name:
                 return c
         raise KeyError(name)
+
+    def liveliness_names(self) -> list[str]:
+        """Every token the stack's processes declare (hand-core declares those of its five nodes)."""
+        return [t for c in self.children for t in c.tokens]
+
+    def _holder(self, token: str) -> Child:
+        for c in self.children:
+            if token in c.tokens:
+                return c
+        raise KeyError(token)
 
     def start(self, timeout_s: float = 30.0) -> Stack:
         if not security.insecure():
@@ -183,22 +203,26 @@ class Stack:
     def wait_alive(self, timeout_s: float, names: list[str] | None = None) -> list[str]:
         from .bus import wait_for_services
 
-        names = names or self.names()
+        names = names or self.liveliness_names()
         return wait_for_services(self._session, self._keys, names, timeout_s)
 
     def _on_liveliness(self, sample) -> None:
         import zenoh
 
-        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        token = str(sample.key_expr).rsplit("/", 1)[-1]
         try:
-            child = self.child(name)
+            child = self._holder(token)
         except KeyError:
             return
+        name = child.name
         if sample.kind == zenoh.SampleKind.PUT:
-            child.alive_seen = True
-            child.token = True
-            child.token_since = time.monotonic()
+            child.present.add(token)
+            if child.present.issuperset(child.tokens):  # every node of a hand-core: the process is alive
+                child.alive_seen = True
+                child.token = True
+                child.token_since = time.monotonic()
             return
+        child.present.discard(token)
         child.token = False
         if self._stopping.is_set() or not self.restart:
             return
@@ -331,6 +355,23 @@ class Stack:
         self.stop()
 
 
+COLOCATE_ENV = "SOFTHAND_COLOCATE"  # 1/on: hand-core (benchmarks, tests); 0/off: separate processes
+
+
+def colocate_setting(colocate: bool | None, hand_file: str | None = None) -> bool:
+    """Whether the chain runs as hand-core: the argument, else $SOFTHAND_COLOCATE, else deploy.colocate."""
+    if colocate is not None:
+        return bool(colocate)
+    env = os.environ.get(COLOCATE_ENV, "").strip().lower()
+    if env:
+        if env not in ("1", "on", "true", "yes", "0", "off", "false", "no"):
+            raise ValueError(f"{COLOCATE_ENV}={env!r}: expected 1/on or 0/off")
+        return env in ("1", "on", "true", "yes")
+    from .config import load_hand
+
+    return load_hand(hand_file).deploy.colocate
+
+
 def main(args) -> int:
     from .cli import hand_config, service_args, viewer_args
 
@@ -348,7 +389,8 @@ def main(args) -> int:
                   services=services, router=not args.no_router, calibration_dir=args.calibration_dir,
                   zenoh_config=args.zenoh_config, board=args.board,
                   sim_profile=args.sim_profile, extra_args=service_args(args),
-                  router_config=args.router_config, recorder_args=viewer_args(args))
+                  router_config=args.router_config, recorder_args=viewer_args(args),
+                  colocate=True if getattr(args, "colocate", False) else None)
     try:
         stack.start()
         stack._say("launcher", f"up: {', '.join(stack.names())} on {args.endpoint} (Ctrl-C stops and vents)")

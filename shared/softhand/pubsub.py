@@ -107,12 +107,21 @@ class TypedPublisher(Generic[M]):
                                               **zenoh_qos(topic.qos))
         self._source_id = None  # set by stamp_source()
         self._source_sn = 0
+        self._local: LocalHop | None = None  # set by local_hop(): same-process subscribers called at once
+        self._local_fns: tuple = ()
+        self._local_version = -1
 
     def stamp_source(self) -> TypedPublisher[M]:
         """Attach this publisher's id (its session's zid) to every put as Zenoh source info, which
         Zenoh does not do by itself: board-io accepts a finger's duty only from the session that
         holds that finger's controller token (docs/decisions/0015). Returns self."""
         self._source_id = self._pub.id
+        return self
+
+    def local_hop(self, hop: LocalHop) -> TypedPublisher[M]:
+        """Deliver every put to the matching subscribers of this process first, in the putting thread
+        (hand-core, docs/decisions/0025); the bus still gets every put. Returns self."""
+        self._local = hop
         return self
 
     def put(self, msg: M | bytes) -> None:
@@ -126,11 +135,22 @@ class TypedPublisher(Generic[M]):
         self._put(msg.encode())
 
     def _put(self, data) -> None:
-        if self._source_id is None:
+        si = None
+        if self._source_id is not None:
+            self._source_sn = (self._source_sn + 1) & 0xFFFFFFFF
+            si = zenoh.SourceInfo(self._source_id, self._source_sn)
+        hop = self._local
+        if hop is not None:
+            if self._local_version != hop.version:
+                self._local_fns, self._local_version = hop.targets(self.key), hop.version
+            if self._local_fns:
+                sample = LocalSample(self.key, bytes(data), si)
+                for fn in self._local_fns:
+                    fn(sample)  # a Node-guarded callback: it never raises into the publisher
+        if si is None:
             self._pub.put(data)
-            return
-        self._source_sn = (self._source_sn + 1) & 0xFFFFFFFF
-        self._pub.put(data, source_info=zenoh.SourceInfo(self._source_id, self._source_sn))
+        else:
+            self._pub.put(data, source_info=si)
 
     def undeclare(self) -> None:
         self._pub.undeclare()
@@ -154,3 +174,54 @@ class TypedRing(Generic[M]):
 
     def undeclare(self) -> None:
         self._sub.undeclare()
+
+
+class _Payload:
+    __slots__ = ("_data",)
+
+    def __init__(self, data: bytes):
+        self._data = data
+
+    def to_bytes(self) -> bytes:
+        return self._data
+
+
+class LocalSample:
+    """What a subscriber reads of a zenoh.Sample (key, payload bytes, source info), for a delivery inside
+    the process: the subscriber decodes and validates these bytes exactly as the ones from the bus."""
+
+    __slots__ = ("key_expr", "payload", "source_info")
+
+    def __init__(self, key: str, data: bytes, source_info=None):
+        self.key_expr, self.payload, self.source_info = key, _Payload(data), source_info
+
+
+class LocalHop:
+    """The in-process hop of a co-located hand (hand-core, docs/decisions/0025-colocated-hand-core.md).
+
+    For the key expressions it was given (the hot path: sensors, states, duties), a put by a node of
+    this process calls that process's subscribers of the key directly, in the putting thread, with the
+    very bytes the bus gets; those subscribers take only REMOTE samples from Zenoh, so nothing arrives
+    twice, and a foreign writer on the bus still reaches (and is refused by) the same checks.
+    """
+
+    def __init__(self, key_exprs):
+        self._hot = [zenoh.KeyExpr(k) for k in key_exprs]
+        self._subs: list[tuple[zenoh.KeyExpr, Callable]] = []
+        self.version = 0
+
+    def wants(self, key: str) -> bool:
+        ke = zenoh.KeyExpr(key)
+        return any(h.intersects(ke) for h in self._hot)
+
+    def register(self, key: str, fn: Callable) -> None:
+        self._subs.append((zenoh.KeyExpr(key), fn))
+        self.version += 1
+
+    def unregister(self, fn: Callable) -> None:
+        self._subs = [(k, f) for k, f in self._subs if f is not fn]
+        self.version += 1
+
+    def targets(self, key: str) -> tuple:
+        ke = zenoh.KeyExpr(key)
+        return tuple(fn for k, fn in self._subs if k.intersects(ke))

@@ -26,6 +26,8 @@ class ServiceSpec:
     realtime: bool = False
     per_finger: bool = False  # one process per finger: liveliness name `<name>-<i>`, `--finger i`
     stop_rank: int = 5  # launcher stop order, low first: whatever drives valves stops first and vents
+    #: liveliness names its one process holds when it runs other services as nodes (hand-core); () = its own name
+    holds: tuple[str, ...] = ()
 
     def instances(self) -> tuple[str, ...]:
         """Liveliness names of its processes on one hand."""
@@ -42,6 +44,10 @@ SERVICES: dict[str, ServiceSpec] = {s.name: s for s in (
     ServiceSpec("finger-controller", f"{_S}.finger_controller.main", "PI force control of one finger",
                 realtime=True, per_finger=True, stop_rank=1),
     ServiceSpec("recorder", f"{_S}.recorder.main", "everything on the bus into a Rerun recording", stop_rank=5),
+    # board-io, force-estimator and the 3 controllers as nodes of one process (docs/decisions/0025)
+    ServiceSpec("hand-core", f"{_S}.hand_core.main", "board-io, force-estimator and the finger-controllers "
+                "in one process", realtime=True, stop_rank=1,
+                holds=("board-io", "force-estimator", *(f"finger-controller-{i}" for i in FINGERS))),
 )}
 SUPERVISOR_RANK = 0  # the supervisor (not a `softhand run` service) stops before everything
 
@@ -59,18 +65,36 @@ class StackNode:
     name: str
     service: str
     args: tuple[str, ...] = ()
+    holds: tuple[str, ...] = ()  # the liveliness names this process declares, when not just `name` (hand-core)
+
+    @property
+    def tokens(self) -> tuple[str, ...]:
+        return self.holds or (self.name,)
 
 
 def hand_stack(sim: bool = True, record: str | None = None, services: list[str] | None = None,
                router: bool = True, board: str = "python", sim_profile: str | None = None,
-               router_config: str | None = None, recorder_args: list[str] | None = None) -> list[StackNode]:
+               router_config: str | None = None, recorder_args: list[str] | None = None,
+               colocate: bool = False) -> list[StackNode]:
     """The processes of one hand: router, [sim-board], board-io, force-estimator, 3 controllers, [recorder].
+
+    `colocate`: the hand's control chain (HAND_STACK) as ONE process, hand-core, whose nodes hold the
+    same liveliness names and topics (docs/decisions/0025); the placement is decided here and nowhere else.
 
     `board` is the sim-board's board layer (`python`, or `firmware` in simavr); `sim_profile` its plant;
     `router_config` a host's own router config (LAN listeners, links to other hosts' routers);
     `recorder_args` more arguments of the recorder (which also starts it)."""
     wanted = list(services) if services else (["sim-board"] if sim else []) + list(HAND_STACK) + (
         ["recorder"] if record or recorder_args else [])
+    if colocate:
+        chain = [n for n in wanted if n in HAND_STACK]
+        if chain and set(chain) != set(HAND_STACK):
+            raise ValueError(f"colocate runs the whole chain ({', '.join(HAND_STACK)}) in one process, "
+                             f"not a part of it ({', '.join(chain)})")
+        if chain:
+            at = wanted.index(chain[0])
+            wanted = [n for n in wanted if n not in HAND_STACK]
+            wanted.insert(at, "hand-core")
     nodes = [StackNode("router", "router", ("--zenoh-config", router_config) if router_config else ())] if router \
         else []
     for name in wanted:
@@ -87,7 +111,7 @@ def hand_stack(sim: bool = True, record: str | None = None, services: list[str] 
             nodes.append(StackNode(name, name, (("--board", board) if board != "python" else ()) + (
                 ("--sim-profile", sim_profile) if sim_profile else ())))
         else:
-            nodes.append(StackNode(name, name))
+            nodes.append(StackNode(name, name, holds=spec.holds))
     return nodes
 
 

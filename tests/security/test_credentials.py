@@ -96,12 +96,21 @@ def test_acl_table_is_least_privilege():
     assert {"softhand/*/finger/*/cmd", "softhand/*/sim/scene", "softhand/*/sim/action"} <= set(_allowed_puts("operator"))
     # nobody else may put a duty, a command, a sensor frame or a state
     for ident in S.ACL_TABLE:
-        if ident in ("router", "harness"):
+        if ident in ("router", "harness", "hand-core"):  # hand-core: below
             continue
         for k in _allowed_puts(ident):
             assert not (k.endswith("/duty") and ident != f"finger-controller-{k.split('/')[3]}"), (ident, k)
             assert not (k.endswith("/cmd") and ident != "operator"), (ident, k)
             assert not (k.startswith("softhand/*/board") and ident != "board-io"), (ident, k)
+
+
+def test_hand_core_may_put_what_its_five_nodes_may_and_nothing_else():
+    """The co-located chain's one session (decision 0025) holds the union of its nodes' rows, derived."""
+    from softhand.acl import HAND_CORE_NODES
+
+    union = {k for n in HAND_CORE_NODES for k in _allowed_puts(n)}
+    assert set(_allowed_puts("hand-core")) == union
+    assert "softhand/*/finger/*/cmd" not in union and not any(k.startswith("softhand/*/sim/") for k in union)
 
 
 def test_acl_puts_are_the_topic_tables_publishers():
@@ -115,7 +124,7 @@ def test_acl_puts_are_the_topic_tables_publishers():
             continue
         for i in (1, 2, 3):
             key = "softhand/*/" + t.pattern.format(finger=i if "{finger}" in t.pattern else "*")
-            allowed = {ident for ident in S.ACL_TABLE if ident not in ("router", "harness")
+            allowed = {ident for ident in S.ACL_TABLE if ident not in ("router", "harness", "hand-core")
                        and any(k == key or k == "softhand/*/" + t.pattern.format(finger="*") for k in _allowed_puts(ident))}
             want = {p.format(finger=i) if "{finger}" in p else PUBLISHER_IDENTITY.get(p, p) for p in t.publishers}
             assert allowed == want, (t.name, i, allowed, want)

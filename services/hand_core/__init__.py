@@ -1,0 +1,1 @@
+"""hand-core: the co-located control chain (docs/decisions/0025)."""
