@@ -114,3 +114,17 @@ def test_calibrate_falls_back_to_a_family_that_passes(cfg):
     p = CAL.write_models(cfg, fits, "x", cands)
     assert p[1][1].family_name != best
     assert FM.check_gates(p[1][1], FM.Gates.from_config(cfg.estimator)) == []
+
+
+def test_calibrate_leaves_out_a_family_the_model_file_cannot_hold(cfg):
+    """A full-size run fitted an F_i share of -13.7 (ill-conditioned: in free space the strip reads almost
+    nothing), outside CalibrationModel's declared range: that family is left out with its reason, and the
+    calibration still installs the best family that is a valid model (it used to raise and install nothing)."""
+    data = synthetic()
+    fits = CAL.fit_all(data, cfg.estimator.max_degree)
+    cands = CAL.fit_candidates(cfg, data)
+    best = FM.choose(cands[1])
+    cands[1][best].internal_gain = -13.75
+    p = CAL.write_models(cfg, fits, "x", cands)
+    assert p[1][1].family_name != best
+    assert not CAL.candidate_path(cfg.calibration_path(1), best).exists()

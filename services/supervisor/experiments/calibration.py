@@ -131,6 +131,19 @@ def finger_metrics(fit) -> dict:
             "coeffs": [float(c) for c in fit.coeffs]}
 
 
+def _candidate_models(finger: int, fit, fam_fits: dict, source: str) -> tuple[dict, list[str]]:
+    """Each family's CalibrationModel; a fit the model file cannot hold (a coefficient out of its declared
+    range, e.g. an ill-conditioned F_i share) is left out with its reason, never the whole calibration."""
+    models, failures = {}, []
+    for f, ff in fam_fits.items():
+        try:
+            models[f] = fit.to_model(finger, source=source) if ff is None else ff.to_model(finger, source=source)
+        except C.ContractError as e:
+            failures.append(f"{f}: not a valid model ({e})")
+            say(f"[calibration] finger {finger}: family {f} left out: {e}")
+    return models, failures
+
+
 def write_models(sup_cfg, fits: dict, source: str, cands: dict | None = None) -> dict[int, Path]:
     """Install each finger's model: the chosen family of `cands` (the paper's fit without them).
 
@@ -146,15 +159,16 @@ def write_models(sup_cfg, fits: dict, source: str, cands: dict | None = None) ->
         path = sup_cfg.calibration_path(i)
         path.parent.mkdir(parents=True, exist_ok=True)
         fam_fits = (cands or {}).get(i) or {"paper": None}
-        models = {f: (fit.to_model(i, source=source) if ff is None else ff.to_model(i, source=source))
-                  for f, ff in fam_fits.items()}
+        models, failures = _candidate_models(i, fit, fam_fits, source)
         for f, m in models.items():
             fitting.save_model(m, candidate_path(path, f))
         first = FM.choose(fam_fits, wanted) if cands else "paper"
         order = [first] if wanted != "auto" else [first] + sorted(
-            (f for f in models if f != first), key=lambda f: fam_fits[f].held_out_rms_n)
-        chosen, failures = None, []
+            (f for f in fam_fits if f != first), key=lambda f: fam_fits[f].held_out_rms_n)
+        chosen = None
         for f in order:
+            if f not in models:  # not representable: its reason is in failures already
+                continue
             bad = FM.check_gates(models[f], gates)
             if not bad:
                 chosen = f
