@@ -367,9 +367,12 @@ def colocate_setting(colocate: bool | None, hand_file: str | None = None) -> boo
         if env not in ("1", "on", "true", "yes", "0", "off", "false", "no"):
             raise ValueError(f"{COLOCATE_ENV}={env!r}: expected 1/on or 0/off")
         return env in ("1", "on", "true", "yes")
-    from .config import load_hand
+    from .config import ConfigError, load_hand
 
-    return load_hand(hand_file).deploy.colocate
+    try:
+        return load_hand(hand_file).deploy.colocate
+    except ConfigError:
+        return False  # a broken hand file: each service reports it (and exits) as it always did
 
 
 def main(args) -> int:
