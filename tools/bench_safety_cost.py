@@ -21,13 +21,12 @@ import argparse
 import statistics
 import time
 
+import bench_common as bc
 from softhand.config import load_hand
 from softhand.contract import FingerCmd, FingerState
 from softhand.control import FingerLogic
 from softhand.plausibility import PressureWatch
 from softhand_services.board_io.state import DutyTable, WriterGate
-
-import bench_common as bc
 
 
 def _state(k: int, t0_ns: int, force_n: float) -> FingerState:

@@ -37,6 +37,7 @@ import time
 import traceback
 from collections.abc import Callable, Iterable
 
+from softhand import contract as C
 from softhand.config import HandConfig
 from softhand.experiment_config import ExperimentConfig
 from softhand.registry import HAND_SERVICES  # the services every experiment on a hand needs
@@ -95,6 +96,7 @@ def run_experiment(cfg: ExperimentConfig, name: str, fn: Callable, needs: Iterab
                     say(f"[{name}] warning: services/recorder/main.py does not exist yet; no recording.rrd")
             if sup.is_sim:
                 results.metrics["sim_profile"] = sup.sim_profile()
+            _latched_before(sup, cfg, results)
             fn(sup, results, cfg)
             sup.check()
         results.write(complete=True)
@@ -135,6 +137,30 @@ def run_experiment(cfg: ExperimentConfig, name: str, fn: Callable, needs: Iterab
         if sup is not None:
             sup.close()
     return results
+
+
+class LatchedFault(RuntimeError):
+    """A controller reports a fault latched before this run: someone has to look at it first."""
+
+
+def _latched_before(sup: Supervisor, cfg: ExperimentConfig, results: Results, wait_s: float = 1.0) -> None:
+    """A fault latched before the run (an earlier run's saturation, a sensor fault) refuses every command:
+    refuse to start with what it is, or, with `reset_faults`, reset it and log it in `faults_reset`."""
+    fingers = list(C.FINGERS)
+    sup.wait_for(lambda: all(sup.control(i) is not None for i in fingers), wait_s)
+    faults = {i: c.fault for i in fingers if (c := sup.control(i)) is not None and c.fault}
+    if not faults:
+        return
+    text = "; ".join(f"finger {i}: {f}" for i, f in sorted(faults.items()))
+    if not cfg.reset_faults:
+        raise LatchedFault(f"a controller fault is latched from before this run ({text}): check the hand, then "
+                           f"`softhand cmd FINGER reset`, or run with --reset-faults")
+    for i in faults:
+        sup.command(i, "reset")
+    if not sup.wait_for(lambda: all(not (c := sup.control(i)) or not c.fault for i in faults), 2.0):
+        raise LatchedFault(f"reset did not clear the latched faults ({text})")
+    results.metrics["faults_reset"] = {str(i): f for i, f in sorted(faults.items())}
+    say(f"[{results.name}] reset the faults latched before this run: {text}")
 
 
 def _safe_vent(sup: Supervisor | None) -> None:

@@ -122,6 +122,9 @@ class ExperimentConfig(BusOptions, SimOptions, ViewerOptions):
     gains: str | None = opt(None, "gain profile, e.g. paper (default: the hand's control.profile)",
                             metavar="PROFILE")
     yes: bool = opt(False, "do not prompt the operator (real hand)")
+    reset_faults: bool = opt(False, "reset a controller fault latched before this run (logged in results.json "
+                                    "`faults_reset`) instead of refusing to start; `experiment all` does this "
+                                    "between its parts")
 
     name: ClassVar[str] = ""  # set by register
     module: ClassVar[str] = ""  # softhand_services.supervisor.experiments.<module>

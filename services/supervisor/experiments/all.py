@@ -126,7 +126,9 @@ def run_plan(args: ExperimentConfig, root: Path, plan, label: str, extra: dict |
     def go(extra: dict):
         for name, over in plan:
             sub = root / name
-            a = experiment_args(args, name, sub, **{**extra, **over})
+            # each part's failure is in its own results; a fault it left latched is reset (and logged in the next
+            # part's results.json `faults_reset`), so one part cannot refuse every later one
+            a = experiment_args(args, name, sub, **{**extra, **over, "reset_faults": True})
             say(f"[{label}] ---- {name} -> {sub}")
             r = run_one(name, a)
             done[name] = r

@@ -120,7 +120,7 @@ def run(sup: Supervisor, results, args: ContactSwitchConfig) -> None:
         runs, retries = [], []
         for r in range(reps):
             rr = with_retries(lambda: one_repetition(sup, finger, prof, hold_s, r + 1), prog,
-                              f"{prof} rep {r + 1}", retries)
+                              f"{prof} rep {r + 1}", retries, sup, [finger])
             runs.append(rr)
             s = rr["segment"] or {}
             prog.step(f"{prof} rep {r + 1}: contact after {_fmt(rr['metrics'].get('contact_time_s'), 's', 2)}, "

@@ -240,8 +240,9 @@ def check_not_vented(co: dict, t_from: float, t_to: float) -> None:
                                + ("; ".join(dict.fromkeys(ev)) or "no event"))
 
 
-def with_retries(fn, prog, label: str, retries: list):
-    """Run one repetition; a controller safety vent (machine stall) repeats it, at most MAX_RETRIES times."""
+def with_retries(fn, prog, label: str, retries: list, sup: Supervisor | None = None, fingers=()):
+    """Run one repetition; a controller safety vent (machine stall) repeats it, at most MAX_RETRIES times,
+    each in `retries`. With `sup`, a latched vent (saturation: a target beyond the duty cap) is reset first."""
     for attempt in range(MAX_RETRIES + 1):
         try:
             return fn()
@@ -250,6 +251,11 @@ def with_retries(fn, prog, label: str, retries: list):
             prog.note(f"{label}: {e}; repeating" if attempt < MAX_RETRIES else f"{label}: {e}; giving up")
             if attempt == MAX_RETRIES:
                 raise
+            latched = [i for i in fingers if sup is not None and (c := sup.control(i)) is not None and c.fault]
+            for i in latched:
+                sup.command(i, "reset")
+            if latched:
+                sup.wait_for(lambda: all(not sup.control(i).fault for i in latched), 2.0)
 
 
 def wait_returned(sup: Supervisor, *fingers: int, timeout_s: float = 3.0) -> None:
@@ -378,7 +384,7 @@ def run(sup: Supervisor, results, args: StepResponseConfig) -> None:
         retries.update({p: round_retries for p in rd.values()})
         for r in range(reps):
             got = with_retries(lambda: one_repetition_many(sup, rd, hold_s, distance, r + 1), prog,
-                               f"{label} rep {r + 1}", round_retries)
+                               f"{label} rep {r + 1}", round_retries, sup, list(rd))
             for f, prof in rd.items():
                 rr = got[f]
                 by_prof[prof].append(rr)
