@@ -209,3 +209,136 @@ def test_old_model_files_load_as_paper_and_families_are_checked():
         CalibrationModel.from_dict({**m.to_dict(), "fsr_exponent": 0.8})
     with pytest.raises(ContractError):
         CalibrationModel.from_dict({**m.to_dict(), "family": "cubic-spline"})
+
+
+# ------------------------------------------------------------------ pressure as a second regressor (decision 0026)
+
+
+def pressure_model(k=0.07):
+    """A paper-family model with P_free(bend) = 40 (1 - exp(-bend / 60)) kPa fitted on its basis, gain k."""
+    b = ramps(4)
+    ff = FM.fit_family("paper", b, 1e-3 * b, 3)
+    p_free = 40.0 * (1.0 - np.exp(-b / 60.0))
+    pf = FM.fit_pressure_free(b, p_free, ff.x_offset_deg, ff.x_scale_deg, 6)
+    ff.pressure_coeffs, ff.pressure_gain_n_per_kpa, ff.scale_n = pf.coeffs, k, 100
+    return ff, pf
+
+
+def test_pressure_free_fit_recovers_the_free_space_pressure_on_the_models_basis():
+    rng = np.random.default_rng(11)
+    b = ramps(6)
+    truth = 40.0 * (1.0 - np.exp(-b / 60.0))
+    ff = FM.fit_family("paper", b, 1e-3 * b, 3)
+    pf = FM.fit_pressure_free(b, truth + rng.normal(0, 0.3, b.size), ff.x_offset_deg, ff.x_scale_deg, 6)
+    assert 2 <= pf.degree <= 6 and pf.residual_std_kpa == pytest.approx(0.3, rel=0.1)
+    ff.pressure_coeffs, ff.pressure_gain_n_per_kpa = pf.coeffs, 0.0
+    got = FM.pressure_free_series(ff.to_model(1, "t"), [0.0, 30.0, 90.0, 200.0])
+    want = 40.0 * (1.0 - np.exp(-np.array([0.0, 30.0, 90.0, 100.0]) / 60.0))  # 200 deg: clamped to the range
+    assert got == pytest.approx(want, abs=0.15)
+    with pytest.raises(ValueError, match="free-space samples"):
+        FM.fit_pressure_free(b[:5], truth[:5], ff.x_offset_deg, ff.x_scale_deg, 6)
+
+
+def test_scale_correction_weighs_in_the_pressure_where_the_strip_errs():
+    """Each held force, the strip reads 10 % high or low at random (part-to-part branch, unknown to it);
+    the pressure above P_free tells the force with 0.2 kPa of noise at 0.07 N/kPa."""
+    rng = np.random.default_rng(12)
+    ref = np.repeat(np.tile([0.6, 1.4, 2.4, 3.4], 6), 40) + rng.normal(0, 0.003, 960)
+    raw = ref * (1.0 + 0.1 * np.repeat(rng.choice([-1.0, 1.0], 24), 40))
+    q = ref / 0.07 + rng.normal(0, 0.2, ref.size)
+    zeros = np.zeros_like(ref)
+    without = FM.fit_scale_correction(raw, zeros, zeros, ref)
+    with_p = FM.fit_scale_correction(raw, zeros, zeros, ref, pressure_q_kpa=q)
+    assert without.pressure_gain_n_per_kpa == 0.0
+    assert with_p.gain + with_p.pressure_gain_n_per_kpa / 0.07 == pytest.approx(1.0, abs=0.02)
+    assert with_p.pressure_gain_n_per_kpa > 0.04  # the pressure carries most of the weight
+    assert with_p.rms_after_n < 0.3 * without.rms_after_n
+    with pytest.raises(ValueError, match="usable reference"):  # a NaN pressure leaves that reading out
+        FM.fit_scale_correction(raw[:30], zeros[:30], zeros[:30], ref[:30], pressure_q_kpa=np.full(30, np.nan))
+
+
+def test_evaluator_adds_the_pressure_term_in_contact_only_and_not_without_a_pressure():
+    ff, _pf = pressure_model(0.07)
+    m = ff.to_model(1, "t")
+    assert FM.model_name(m) == "paper+pressure"
+    ev = FM.ModelEvaluator(m)
+    p_free = ev.pressure_free(50.0)
+    assert p_free == pytest.approx(40.0 * (1.0 - math.exp(-50.0 / 60.0)), abs=0.1)
+    _fi, raw_free = ev(0.0, 50.0, 0.01, 55.0)
+    assert raw_free == pytest.approx(-predict(ff, 50.0), abs=1e-9)  # free space: no correction at all
+    _fi, raw = ev(2.0, 50.0, 0.01, p_free + 20.0)
+    assert raw == pytest.approx(2.0 - predict(ff, 50.0) + 0.07 * 20.0, rel=1e-9)
+    _fi, raw_nan = ev(2.0, 50.0, 0.01, math.nan)
+    assert raw_nan == pytest.approx(2.0 - predict(ff, 50.0), rel=1e-9)  # no pressure: the strip alone
+
+
+def test_pressure_fields_go_together_and_survive_the_file():
+    ff, _pf = pressure_model(0.05)
+    m = ff.to_model(2, "t")
+    back = model_from_dict(m.to_dict())
+    assert back.pressure_coeffs == pytest.approx(m.pressure_coeffs) and back.pressure_gain_n_per_kpa == 0.05
+    d = m.to_dict()
+    d["pressure_gain_n_per_kpa"] = None
+    with pytest.raises(ContractError, match="both or neither"):
+        CalibrationModel.from_dict(d)
+    assert FM.model_name(good_model()) == "paper" and not FM.check_gates(m, GATES)
+
+
+def test_estimator_feeds_the_filtered_frame_pressure_to_a_pressure_model():
+    from softhand.config import load_hand
+    from softhand.contract import SensorFrame
+    from softhand.estimator import Estimator
+
+    cfg = load_hand()
+    ff, _pf = pressure_model(0.07)
+    est = Estimator(cfg, fingers=(1,))
+    est.set_model(1, ff.to_model(1, "t"), now=True)
+    ch = est.channels[1]
+    states = []
+    for k, kpa in enumerate((30.0, 30.0, 50.0, 50.0, 50.0)):
+        fr = SensorFrame(seq=k + 1, t_ns=k * 16_666_667, board_us=k * 16_667, flex_adc=[600, 600, 600],
+                         fsr_adc=[700, 0, 0], pressure_adc=[0, 0, 0], pressure_kpa=[kpa, 0.0, 0.0])
+        states.append(est.step(fr)[0])
+    assert ch.pressure_kpa == pytest.approx(50.0)  # through the same 2-sample filter as F_m and bend
+    bend, f_m = states[-1].bend_deg, states[-1].force_measured_n
+    expect = f_m - predict(ff, bend) + 0.07 * (50.0 - ch.predictor.pressure_free(bend))
+    assert states[-1].force_contact_raw_n == pytest.approx(expect, rel=1e-9)
+    fr = SensorFrame(seq=9, t_ns=9 * 16_666_667, board_us=9 * 16_667, flex_adc=[600, 600, 600],
+                     fsr_adc=[700, 0, 0], pressure_adc=[0, 0, 0], pressure_kpa=[float("nan"), 0.0, 0.0])
+    est.step(fr)  # a NaN pressure is skipped: the filtered pressure stays
+    assert ch.pressure_kpa == pytest.approx(50.0)
+
+
+# ------------------------------------------------------------------ error statistics
+
+
+def test_error_stats_rms_max_and_block_bootstrap_intervals():
+    rng = np.random.default_rng(13)
+    e = rng.normal(0.0, 0.05, 900)
+    s = FM.error_stats(e, block=30, n_boot=500, seed=3)
+    assert s["n"] == 900 and s["rms_n"] == pytest.approx(float(np.sqrt(np.mean(e ** 2))))
+    assert s["max_n"] == float(np.max(np.abs(e)))
+    lo, hi = s["rms_ci95_n"]
+    assert lo < s["rms_n"] < hi and hi - lo < 0.01  # sd of the RMS ~ 0.05 / sqrt(2 * 900)
+    assert s["max_ci95_n"][1] <= s["max_n"]
+    assert FM.error_stats(e, block=30, n_boot=500, seed=3) == s  # seeded
+    assert FM.error_stats([np.nan])["n"] == 0
+
+
+def test_noise_floor_formulas_agree_with_a_seeded_monte_carlo():
+    rng = np.random.default_rng(14)
+    sigma, n = 0.02, 400
+    maxima = np.max(np.abs(rng.normal(0.0, sigma, (4000, n))), axis=1)
+    assert FM.median_max_abs(sigma, n) == pytest.approx(float(np.median(maxima)), rel=0.02)
+    assert FM.prob_max_below(0.06, sigma, n) == pytest.approx(float(np.mean(maxima <= 0.06)), abs=0.03)
+    assert FM.prob_max_below(0.06, 0.0, n) == 1.0
+
+
+def test_effective_n_of_white_and_correlated_errors():
+    rng = np.random.default_rng(15)
+    white = rng.normal(0, 1, 20000)
+    assert FM.effective_n(white) == pytest.approx(20000, rel=0.1)
+    ar = np.zeros(20000)
+    for k in range(1, ar.size):
+        ar[k] = 0.8 * ar[k - 1] + white[k]
+    assert FM.effective_n(ar) == pytest.approx(20000 * 0.2 / 1.8, rel=0.3)

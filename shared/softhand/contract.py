@@ -340,6 +340,12 @@ class CalibrationModel(Message):
     held_out_rms_n: Annotated[float | None, Range(0.0, 1e6), Unit("N"),
                               "held-out RMS error the family was chosen by; nil: not computed"] = None
     scale_n: Annotated[int | None, Range(0, 2**31), "reference (scale) readings behind the correction; nil: 0"] = None
+    # decision 0026: the valve pressure as a second regressor of the scale correction; nil: none
+    pressure_coeffs: Annotated[list[float] | None, Range(-1e9, 1e9), MaxLen(17),
+                               "P_free(bend) in kPa, the pressure holding the bend in free space, on the same "
+                               "scaled basis as `coeffs`; nil: no pressure term"] = None
+    pressure_gain_n_per_kpa: Annotated[float | None, Range(-10.0, 10.0),
+                                       "in contact + k (pressure - P_free(bend)), --scale; nil: 0"] = None
 
     @property
     def family_name(self) -> str:
@@ -358,6 +364,10 @@ class CalibrationModel(Message):
                                 f"{'needs' if branched else 'takes no'} unloading coefficients")
         if self.coeffs_unloading is not None and len(self.coeffs_unloading) != self.degree + 1:
             raise ContractError(f"coeffs_unloading: degree {self.degree} needs {self.degree + 1} coefficients")
+        if (self.pressure_coeffs is None) != (self.pressure_gain_n_per_kpa is None):
+            raise ContractError("pressure_coeffs and pressure_gain_n_per_kpa: both or neither")
+        if self.pressure_coeffs is not None and not self.pressure_coeffs:
+            raise ContractError("pressure_coeffs: at least one coefficient")
         if fam in (ModelFamily.PAPER, ModelFamily.BRANCHES) and self.fsr_exponent not in (None, 1.0):
             raise ContractError(f"fsr_exponent: family {fam} works on force (1.0), got {self.fsr_exponent}")
 

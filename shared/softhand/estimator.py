@@ -7,7 +7,8 @@ Per finger and per frame (docs/estimation.md):
      (so they carry the same delay and the subtraction stays aligned in time);
   3. F_i = model(bend_filtered), clamped to the measured bend range (0 without a model);
      any family of softhand.force_models (the paper's polynomial, branches, conductance domain,
-     per-part correction), with F_m re-zeroed while the finger is open and idle;
+     per-part correction, the frame's valve pressure through the same filter for `+pressure`
+     models), with F_m re-zeroed while the finger is open and idle;
   4. F_c_raw = F_m_filtered - F_i;  F_c = max(F_c_raw, 0);
   5. contact flag with hysteresis on F_c.
 `saturated` comes from the raw (unfiltered) FSR sample of this frame.
@@ -80,6 +81,8 @@ class FingerChannel:
         self.force_lut, self.sat_lut, self.bend_lut = build_luts(fcfg, fsr_fn, flex_fn)
         self.force_filter = make_filter(est, sample_hz)
         self.bend_filter = make_filter(est, sample_hz)
+        self.pressure_filter = make_filter(est, sample_hz)  # the same delay as F_m and bend (+pressure models)
+        self.pressure_kpa = math.nan  # the filtered valve pressure of the last frame (NaN: none yet)
         self.detector = ContactDetector(est.contact_on_n, est.contact_off_n)
         self.contact_on_n = float(est.contact_on_n)
         self.predictor: ModelEvaluator | None = None  # swapped atomically by set_model / at idle
@@ -124,13 +127,15 @@ class FingerChannel:
         # filters can leave -2e-16 after a step to zero: clamp into the contract's ranges
         f_m = min(max(self.force_filter.update(self.force_lut[fsr_adc], dt_s), 0.0), 1000.0)
         bend = min(max(self.bend_filter.update(self.bend_lut[flex_adc], dt_s), -360.0), 360.0)
+        if pressure_kpa == pressure_kpa and -1e4 < pressure_kpa < 1e4:  # a NaN or absurd reading is skipped
+            self.pressure_kpa = self.pressure_filter.update(pressure_kpa, dt_s)
         p = self.predictor
         if p is None:
             f_i, degree, raw = 0.0, -1, f_m
         else:
             degree = p.degree
             f_adj = f_m - self.zero_n
-            f_i, raw = p(f_adj if f_adj > 0.0 else 0.0, bend, dt_s)
+            f_i, raw = p(f_adj if f_adj > 0.0 else 0.0, bend, dt_s, self.pressure_kpa)
             f_i += f_m - f_adj  # report F_m - F_c_raw, the re-zero offset included
             if not math.isfinite(f_i) or not math.isfinite(raw):
                 f_i, raw = 0.0, f_m

@@ -18,6 +18,13 @@ strip FSR that static subtraction carries three errors the families here address
   family's subtraction, `F_i` the internal force it subtracted, `t_load` the time since the contact
   began and `u` a rate-independent play on ln F_m (`LogPlay`: 0 loading, 1 unloading). Fitted by
   least squares on the scale readings (a, its span and c on grids).
+- **Pressure as a second regressor** (`+pressure`, decision 0026). The valve pressure is on every
+  sensor frame. In a quasi-static hold the actuator's torque balance makes the contact force
+  proportional to the pressure above the one that holds the same bend in free space:
+  `F_obj ~ k (P - P_free(bend))`, an estimate that shares no FSR error. `P_free` is a BIC
+  polynomial of bend fitted on the free-space ramps; `k q` (q = P - P_free) is one more column of
+  the scale correction's least squares, so the fit weighs the strip and the pressure by what each
+  explains on the reference readings.
 
 Everything is pure: numpy for fits, scalar Python for the per-frame path (`ModelEvaluator`).
 No simulator parameter is read anywhere: beta comes from the hand config's FSR law, the rest is fitted.
@@ -46,7 +53,10 @@ def family_of(model) -> str:
 
 
 def model_name(model) -> str:
-    """`<family>` or, with a per-part correction from the scale, `<family>+scale` (reports, files)."""
+    """`<family>`, with a per-part correction from the scale `<family>+scale`, with the pressure
+    regressor in that correction `<family>+pressure` (reports, files)."""
+    if getattr(model, "pressure_coeffs", None) is not None:
+        return family_of(model) + "+pressure"
     return family_of(model) + ("+scale" if (getattr(model, "scale_n", None) or 0) > 0 else "")
 
 
@@ -85,6 +95,8 @@ class FamilyFit:
     fsr_hyst_span: float = 0.0
     held_out_rms_n: float = -1.0
     scale_n: int = 0
+    pressure_coeffs: list[float] | None = None  # P_free(bend) in kPa, the same scaled bend basis
+    pressure_gain_n_per_kpa: float = 0.0
     extra: dict = field(default_factory=dict)
 
     def to_model(self, finger: int, source: str = "", created_ns: int | None = None) -> CalibrationModel:
@@ -104,6 +116,8 @@ class FamilyFit:
             fsr_hyst_span=float(self.fsr_hyst_span) if self.fsr_hyst > 0.0 else None,
             held_out_rms_n=float(self.held_out_rms_n) if self.held_out_rms_n >= 0.0 else None,
             scale_n=int(self.scale_n),
+            pressure_coeffs=None if self.pressure_coeffs is None else [float(c) for c in self.pressure_coeffs],
+            pressure_gain_n_per_kpa=float(self.pressure_gain_n_per_kpa) if self.pressure_coeffs is not None else None,
         ).validate()
 
 
@@ -191,14 +205,15 @@ def _horner(rcoeffs: Sequence[float], u: float) -> float:
 class ModelEvaluator:
     """A model bound for the per-frame path, with the little state the families need.
 
-    `__call__(f_m, bend, dt_s) -> (f_i, raw)`: the internal force it attributes (N) and the signed
-    contact force before the clamp at 0 (`force_internal_n = f_m - raw` for the non-paper families,
-    `f_i` exactly the paper's `P(bend)` for `paper`).
+    `__call__(f_m, bend, dt_s, pressure_kpa) -> (f_i, raw)`: the internal force it attributes (N) and
+    the signed contact force before the clamp at 0 (`force_internal_n = f_m - raw` for the non-paper
+    families, `f_i` exactly the paper's `P(bend)` for `paper`). `pressure_kpa` (filtered like the
+    bend) is used by `+pressure` models only; a frame without one (NaN) adds no pressure term.
     """
 
     __slots__ = ("model", "family", "degree", "lo", "hi", "off", "inv_scale", "r_load", "r_unl", "beta",
                  "inv_beta", "tracker", "gain", "offset", "h", "creep", "load_s", "corrected", "on_n", "last_fi",
-                 "hyst", "play")
+                 "hyst", "play", "r_press", "k_press")
 
     def __init__(self, model, contact_on_n: float = 0.15):
         self.model = model
@@ -221,8 +236,11 @@ class ModelEvaluator:
         self.hyst = opt(model, "fsr_hyst", 0.0)
         span = opt(model, "fsr_hyst_span", 0.0)
         self.play = LogPlay(span) if self.hyst > 0.0 and span > 0.0 else None
+        pc = getattr(model, "pressure_coeffs", None)
+        self.r_press = tuple(float(c) for c in reversed(pc)) if pc else None
+        self.k_press = opt(model, "pressure_gain_n_per_kpa", 0.0) if pc else 0.0
         self.corrected = not (self.gain == 1.0 and self.offset == 0.0 and self.h == 0.0 and self.creep == 0.0
-                              and self.play is None)
+                              and self.play is None and self.k_press == 0.0)
         self.load_s = 0.0
         self.on_n = float(contact_on_n)
         self.last_fi = 0.0  # the internal force (N) of the last call, before any correction
@@ -232,7 +250,15 @@ class ModelEvaluator:
         u = (x - self.off) * self.inv_scale
         return _horner(self.r_unl if (unloading and self.r_unl) else self.r_load, u)
 
-    def __call__(self, f_m: float, bend_deg: float, dt_s: float = 0.0) -> tuple[float, float]:
+    def pressure_free(self, bend_deg: float) -> float:
+        """P_free(bend): the pressure (kPa) that holds this bend in free space (0 without a pressure fit)."""
+        if self.r_press is None:
+            return 0.0
+        x = self.lo if bend_deg < self.lo else self.hi if bend_deg > self.hi else bend_deg
+        return _horner(self.r_press, (x - self.off) * self.inv_scale)
+
+    def __call__(self, f_m: float, bend_deg: float, dt_s: float = 0.0,
+                 pressure_kpa: float = math.nan) -> tuple[float, float]:
         unl = self.tracker.update(bend_deg) if self.tracker is not None else False
         p = self.internal_domain(bend_deg, unl)
         if self.beta == 1.0:
@@ -247,6 +273,8 @@ class ModelEvaluator:
         u = self.play.update(f_m) if self.play is not None else 0.0
         if raw > 0.0:  # in contact: the per-part correction from the reference presses, never below 0
             raw = self.gain * raw / (1.0 + self.hyst * u) + self.offset + self.h * (f_i if f_i > 0.0 else 0.0)
+            if self.k_press != 0.0 and pressure_kpa == pressure_kpa:  # not NaN
+                raw += self.k_press * (pressure_kpa - self.pressure_free(bend_deg))
             raw = raw if raw > 0.0 else 0.0
         if raw > self.on_n:
             self.load_s += dt_s
@@ -257,11 +285,13 @@ class ModelEvaluator:
         return f_m - raw, raw
 
 
-def evaluate_series(model, f_m, bend_deg, dt_s, contact_on_n: float = 0.15) -> tuple[np.ndarray, np.ndarray]:
+def evaluate_series(model, f_m, bend_deg, dt_s, contact_on_n: float = 0.15,
+                    pressure_kpa=math.nan) -> tuple[np.ndarray, np.ndarray]:
     """ModelEvaluator over a recorded series (fits, experiments): arrays of (f_i, raw)."""
     ev = ModelEvaluator(model, contact_on_n)
     dts = np.broadcast_to(np.asarray(dt_s, dtype=float), np.shape(f_m))
-    out = [ev(float(a), float(b), float(d)) for a, b, d in zip(f_m, bend_deg, dts)]
+    ps = np.broadcast_to(np.asarray(pressure_kpa, dtype=float), np.shape(f_m))
+    out = [ev(float(a), float(b), float(d), float(p)) for a, b, d, p in zip(f_m, bend_deg, dts, ps)]
     if not out:
         return np.zeros(0), np.zeros(0)
     arr = np.array(out)
@@ -282,6 +312,7 @@ class ScaleFit:
     rms_after_n: float
     fsr_hyst: float = 0.0
     fsr_hyst_span: float = 0.0
+    pressure_gain_n_per_kpa: float = 0.0
 
 
 CREEP_GRID = tuple(i * 0.01 for i in range(0, 16))  # 0 .. 15 % per decade
@@ -321,23 +352,29 @@ def hysteresis_series(f_m, span: float) -> np.ndarray:
 
 
 def fit_scale_correction(raw_n, internal_n, load_s, reference_n, min_n: int = 20,
-                         hyst_u: dict | None = None) -> ScaleFit:
+                         hyst_u: dict | None = None, pressure_q_kpa=None) -> ScaleFit:
     """Least squares of the reference on (raw, F_i, 1) in contact, creep and hysteresis on a grid.
 
     raw_n: the uncorrected family estimate per reading; internal_n: the F_i it subtracted; load_s:
     time since that contact began; reference_n: the scale at the same moment; hyst_u: {span: the
-    LogPlay state per reading} to fit the unloading over-reading (None: none). Readings whose
-    reference is below 0.2 N are left out (touching: the strip's actuation threshold decides there).
+    LogPlay state per reading} to fit the unloading over-reading (None: none); pressure_q_kpa:
+    P - P_free(bend) per reading, one more column (the `+pressure` correction; None: none).
+    Readings whose reference is below 0.2 N are left out (touching: the strip's actuation
+    threshold decides there).
     """
     raw = np.asarray(raw_n, dtype=float)
     fi = np.maximum(np.asarray(internal_n, dtype=float), 0.0)
     ts = np.asarray(load_s, dtype=float)
     ref = np.asarray(reference_n, dtype=float)
+    q = None if pressure_q_kpa is None else np.asarray(pressure_q_kpa, dtype=float)
     ok = np.isfinite(raw) & np.isfinite(fi) & np.isfinite(ref) & np.isfinite(ts) & (ref > 0.2) & (raw > 0.0)
+    if q is not None:
+        ok &= np.isfinite(q)
     n = int(ok.sum())
     if n < min_n:
         raise ValueError(f"scale correction: {n} usable reference readings (need {min_n})")
     raw, fi, ts, ref = raw[ok], fi[ok], ts[ok], ref[ok]
+    q = None if q is None else q[ok]
     hyst = {0.0: np.zeros(n)} if not hyst_u else {sp: np.asarray(u, dtype=float)[ok] for sp, u in hyst_u.items()}
     rms_before = float(np.sqrt(np.mean((raw - ref) ** 2)))
     use_h = np.ptp(fi) >= 0.02  # only identify h when F_i varies over the presses; else it is the offset
@@ -347,7 +384,8 @@ def fit_scale_correction(raw_n, internal_n, load_s, reference_n, min_n: int = 20
             if a > 0.0 and not u.any():
                 continue
             r = raw / (1.0 + a * u)
-            X = np.column_stack([r, np.ones_like(r), fi]) if use_h else np.column_stack([r, np.ones_like(r)])
+            cols = [r, np.ones_like(r)] + ([fi] if use_h else []) + ([q] if q is not None else [])
+            X = np.column_stack(cols)
             for c in CREEP_GRID:
                 k = 1.0 + c * np.log10(1.0 + ts)
                 # ref * k = g r + offset + h fi: linear in g, offset, h for fixed a, span, c
@@ -356,8 +394,118 @@ def fit_scale_correction(raw_n, internal_n, load_s, reference_n, min_n: int = 20
                 if best is None or rms < best[0] - 1e-9:
                     best = (rms, c, w, a, span)
     rms, c, w, a, span = best
-    return ScaleFit(float(w[0]), float(w[1]), float(w[2]) if w.size > 2 else 0.0, float(c), n, rms_before, rms,
-                    float(a), float(span) if a > 0.0 else 0.0)
+    return ScaleFit(float(w[0]), float(w[1]), float(w[2]) if use_h else 0.0, float(c), n, rms_before, rms,
+                    float(a), float(span) if a > 0.0 else 0.0, float(w[-1]) if q is not None else 0.0)
+
+
+# ------------------------------------------------------------------ pressure: the second regressor
+
+
+@dataclass
+class PressureFit:
+    """P_free(bend) in kPa on a given scaled bend basis, the degree by BIC."""
+
+    degree: int
+    coeffs: list[float]
+    bic: list[float]
+    residual_std_kpa: float
+    n: int
+
+
+def fit_pressure_free(bend_deg, pressure_kpa, x_offset_deg: float, x_scale_deg: float,
+                      max_degree: int = 8) -> PressureFit:
+    """The pressure that holds each bend in free space: least squares on the free-space ramps.
+
+    On the basis of the force model it joins (x_offset_deg, x_scale_deg), so one clamped `u`
+    serves both polynomials per frame. Up- and down-ramps are fitted together: the pneumatic lag
+    and the silicone's hysteresis scatter around P_free, they are not part of it.
+    """
+    x, y = _check_xy(bend_deg, pressure_kpa)
+    if not x_scale_deg > 0.0:
+        raise ValueError(f"x_scale_deg {x_scale_deg} must be > 0")
+    if x.size < max_degree + 2:
+        raise ValueError(f"need at least {max_degree + 2} free-space samples for P_free, got {x.size}")
+    V = np.vander((x - x_offset_deg) / x_scale_deg, max_degree + 1, increasing=True)
+    var_floor = (1e-12 * max(float(np.max(np.abs(y))), 1e-12)) ** 2
+    bics, fits = [], []
+    for d in range(max_degree + 1):
+        w, *_ = np.linalg.lstsq(V[:, : d + 1], y, rcond=None)
+        rss = float(np.sum((y - V[:, : d + 1] @ w) ** 2))
+        bics.append(fitting.bic_gaussian(rss, x.size, d + 2, var_floor))
+        fits.append((w, rss))
+    best = int(np.argmin(bics))
+    w, rss = fits[best]
+    return PressureFit(best, [float(c) for c in w], bics, math.sqrt(rss / max(x.size - best - 1, 1)), int(x.size))
+
+
+def pressure_free_series(model_or_fit, bend_deg) -> np.ndarray:
+    """P_free at each bend (kPa), clamped to the calibrated bend range like the evaluator."""
+    ev = model_or_fit if isinstance(model_or_fit, ModelEvaluator) else ModelEvaluator(model_or_fit)
+    return np.array([ev.pressure_free(float(b)) for b in np.asarray(bend_deg, dtype=float).reshape(-1)])
+
+
+# ------------------------------------------------------------------ error statistics
+
+
+def error_stats(err, block: int = 30, n_boot: int = 2000, seed: int = 1, level: float = 0.95) -> dict:
+    """RMS, max |e|, p95 |e| of single-reading errors, RMS and max with moving-block bootstrap intervals.
+
+    Successive readings are correlated (filters, hysteresis, a hold's bias), so blocks of `block`
+    readings (0.5 s at 60 Hz) are resampled, circularly, not single readings. The max's interval is
+    the bootstrap of a maximum: its upper end never exceeds the sample max, so read it as the spread
+    between resamples, not as a bound on a longer run.
+    """
+    e = np.abs(np.asarray(err, dtype=float).reshape(-1))
+    e = e[np.isfinite(e)]
+    if not e.size:
+        return {"n": 0}
+    n = e.size
+    b = max(1, min(int(block), n))
+    k = int(math.ceil(n / b))
+    rng = np.random.default_rng(seed)
+    starts = rng.integers(0, n, size=(n_boot, k))
+    idx = (starts[:, :, None] + np.arange(b)[None, None, :]).reshape(n_boot, -1)[:, :n] % n
+    s = e[idx]
+    rms_b = np.sqrt(np.mean(s ** 2, axis=1))
+    max_b = np.max(s, axis=1)
+    lo, hi = 100.0 * (1.0 - level) / 2.0, 100.0 * (1.0 + level) / 2.0
+    return {"n": int(n), "rms_n": float(np.sqrt(np.mean(e ** 2))), "max_n": float(np.max(e)),
+            "p95_n": float(np.percentile(e, 95)),
+            "rms_ci95_n": [float(np.percentile(rms_b, lo)), float(np.percentile(rms_b, hi))],
+            "max_ci95_n": [float(np.percentile(max_b, lo)), float(np.percentile(max_b, hi))]}
+
+
+def prob_max_below(limit_n: float, sigma_n: float, n_independent: float) -> float:
+    """P(max |e| <= limit over n independent zero-mean Gaussian errors of std sigma): (2 Phi(l/s) - 1)^n."""
+    if not sigma_n > 0.0:
+        return 1.0
+    p1 = math.erf(limit_n / (sigma_n * math.sqrt(2.0)))
+    return float(p1 ** n_independent)
+
+
+def median_max_abs(sigma_n: float, n_independent: float) -> float:
+    """The median of max |e| over n independent zero-mean Gaussian errors of std sigma."""
+    from statistics import NormalDist
+
+    return float(sigma_n * NormalDist().inv_cdf(0.5 * (1.0 + 0.5 ** (1.0 / n_independent))))
+
+
+def effective_n(err, max_lag: int = 200) -> float:
+    """Independent readings a correlated series is worth: n / (1 + 2 sum of its autocorrelations),
+    summed until the first non-positive one (a standard, conservative estimate)."""
+    e = np.asarray(err, dtype=float).reshape(-1)
+    e = e[np.isfinite(e)] - np.mean(e[np.isfinite(e)])
+    n = e.size
+    v = float(e @ e)
+    if n < 3 or v <= 0.0:
+        return float(n)
+    tau = 1.0
+    for lag in range(1, min(max_lag, n - 1)):
+        r = float(e[:-lag] @ e[lag:]) / v
+        if r <= 0.0:
+            break
+        tau += 2.0 * r
+    return n / tau
 
 
 # ------------------------------------------------------------------ quality gates

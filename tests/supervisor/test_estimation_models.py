@@ -27,17 +27,18 @@ def test_scale_calibration_then_every_model_on_the_same_readings(tmp_path):
     m = json.loads((out1 / "results.json").read_text())["metrics"]
     assert m["scale"] is True and m["sim_profile"] == "realistic"
     fams = m["models"]["3"]["families"]
-    assert set(fams) == FAMILIES | {f + "+scale" for f in FAMILIES}  # the paper's own always among them
+    # the paper's own always among them; +pressure: the valve pressure as a second regressor (decision 0026)
+    assert set(fams) == FAMILIES | {f + "+scale" for f in FAMILIES} | {f + "+pressure" for f in FAMILIES}
     for f, v in fams.items():
         assert v["held_out_rms_n"] > 0.0
-        if f.endswith("+scale"):
+        if f.endswith(("+scale", "+pressure")):
             assert v["scale_n"] >= 50, (f, v)  # fitted on scale readings
             assert 0.5 <= v["gain"] <= 2.0
         else:
             assert v["scale_n"] == 0 and v["gain"] == 1.0  # uncorrected: `paper` is the paper's method
     chosen = m["model_chosen"]["3"]
     assert chosen == min(fams, key=lambda f: (round(fams[f]["held_out_rms_n"], 6), f != "paper"))
-    assert json.loads((cal / "finger3.json").read_text())["family"] == chosen.removesuffix("+scale")
+    assert json.loads((cal / "finger3.json").read_text())["family"] == chosen.split("+")[0]
     for f in fams:
         assert (cal / "candidates" / f"finger3.{f}.json").exists()
 

@@ -207,6 +207,7 @@ def family_metrics(cands: dict, chosen: dict, scale_info: dict | None = None) ->
                 "held_out_rms_n": ff.held_out_rms_n, "gain": ff.gain, "offset_n": ff.offset_n,
                 "internal_gain": ff.internal_gain, "creep_per_decade": ff.creep_per_decade, "scale_n": ff.scale_n,
                 "fsr_hyst": ff.fsr_hyst, "fsr_hyst_span": ff.fsr_hyst_span,
+                "pressure_gain_n_per_kpa": ff.pressure_gain_n_per_kpa if ff.pressure_coeffs is not None else None,
                 **({"scale": scale_info[i].get(f)} if scale_info and i in scale_info else {})}
             for f, ff in fams.items()}}
     return out
@@ -261,12 +262,14 @@ def families_markdown(m: dict) -> str:
         return ""
     L = ["Model families (BIC within a family; installed: the smallest held-out error that passes the gates):", "",
          "| finger | family | degree | R² | held-out RMS (N) | gain | offset (N) | F_i share | creep /decade | "
-         "FSR hysteresis | installed |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+         "FSR hysteresis | pressure (N/kPa) | installed |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for i, fm in sorted(models.items()):
         for f, v in fm["families"].items():
+            k = v.get("pressure_gain_n_per_kpa")
             L.append(f"| {i} | {f} | {v['degree']} | {v['r2']:.4f} | {v['held_out_rms_n']:.4f} | {v['gain']:.3f} | "
                      f"{v['offset_n']:+.3f} | {v['internal_gain']:+.2f} | {v['creep_per_decade']:.2f} | "
-                     f"{v.get('fsr_hyst', 0.0):.2f} | {'**yes**' if f == fm['model_chosen'] else ''} |")
+                     f"{v.get('fsr_hyst', 0.0):.2f} | {'-' if k is None else f'{k:+.4f}'} | "
+                     f"{'**yes**' if f == fm['model_chosen'] else ''} |")
     return "\n".join(L)
 
 
@@ -280,8 +283,24 @@ def _store_fit_metrics(results, fits, paths=None):
     results.metrics["r2_min"] = min(f.r2 for f in fits.values())
 
 
-def scale_step(sup: Supervisor, cfg, fingers, cands: dict, results=None) -> dict:
-    """`--scale`: presses on the scale, each family's correction and held-out error (scale_calibration)."""
+def free_pressure(cfg, fingers, cap) -> dict:
+    """{finger: (bend_deg, pressure_kpa)} of the free-space ramps, through the estimator's filters
+    (the `+pressure` models' P_free(bend), decision 0026)."""
+    from .scale_calibration import replay
+
+    frames = cap.messages("sensors")
+    out = {}
+    for i in fingers:
+        if frames:
+            r = replay(cfg, i, None, frames)
+            ok = np.isfinite(r["pressure_kpa"]) & np.isfinite(r["bend_deg"])
+            out[i] = (r["bend_deg"][ok], r["pressure_kpa"][ok])
+    return out
+
+
+def scale_step(sup: Supervisor, cfg, fingers, cands: dict, results=None, free_p: dict | None = None) -> dict:
+    """`--scale`: presses on the scale, each family's correction and held-out error (scale_calibration);
+    with `free_p` (free_pressure) also the `+pressure` candidates."""
     from . import scale_calibration as SC
 
     presses = SC.collect_presses(sup, fingers)
@@ -289,7 +308,7 @@ def scale_step(sup: Supervisor, cfg, fingers, cands: dict, results=None) -> dict
         SC.save_presses(results.out / "scale-presses.npz", presses)
     info = {}
     for i in fingers:
-        info[i] = SC.apply_scale(cfg, i, cands[i], presses.get(i, []))
+        info[i] = SC.apply_scale(cfg, i, cands[i], presses.get(i, []), (free_p or {}).get(i))
         for fam, d in info[i].items():
             if "error" in d:
                 say(f"[calibration] finger {i} {fam}: {d['error']}")
@@ -325,7 +344,7 @@ def run(sup: Supervisor | None, results, args: CalibrationConfig) -> None:
         raise RuntimeError("no finger state from the force-estimator (is board-io connected to the board?)")
     sup.sleep(0.3)
     prog = Progress(reps, "calibration", stop=sup.stop)
-    data, peaks, _ = collect(sup, fingers, reps, kpa, prog, ramp_s)
+    data, peaks, ramp_cap = collect(sup, fingers, reps, kpa, prog, ramp_s)
     sup.vent_all()
     for i in fingers:
         if len(data[i][0]) < cfg.estimator.max_degree + 2:
@@ -334,7 +353,7 @@ def run(sup: Supervisor | None, results, args: CalibrationConfig) -> None:
     cands = fit_candidates(cfg, data)
     scale_info = None
     if args.scale:
-        scale_info = scale_step(sup, cfg, fingers, cands, results)
+        scale_info = scale_step(sup, cfg, fingers, cands, results, free_pressure(cfg, fingers, ramp_cap))
     src = f"softhand calibrate ({'sim' if sup.is_sim else 'hand'} {sup.hand_id}, {reps} ramps to {kpa:g} kPa, " \
           f"{'scale presses, ' if scale_info else ''}seed {args.seed}, {results.out.name})"
     paths = write_models(cfg, fits, src, cands)
@@ -408,12 +427,12 @@ def ensure_calibrated(sup: Supervisor, results, fingers, reps: int = 6, pressure
     say(f"[{sup.name}] no internal-force model for fingers {missing}: quick calibration ({reps} ramps)")
     sup.place("none")
     sup.wait_for(lambda: all(sup.state(i) is not None for i in missing), 5.0)
-    data, _, _ = collect(sup, missing, reps, pressure_kpa, None, RAMP_UP_FAST_S)
+    data, _, ramp_cap = collect(sup, missing, reps, pressure_kpa, None, RAMP_UP_FAST_S)
     sup.vent_all()
     fits = fit_all(data, sup.cfg.estimator.max_degree)
     cands = fit_candidates(sup.cfg, data)
     if scale:
-        info["scale"] = scale_step(sup, sup.cfg, missing, cands)
+        info["scale"] = scale_step(sup, sup.cfg, missing, cands, None, free_pressure(sup.cfg, missing, ramp_cap))
     paths = write_models(sup.cfg, fits, f"quick calibration by {sup.name} ({reps} ramps"
                          f"{', scale presses' if scale else ''})", cands)
     for i in missing:

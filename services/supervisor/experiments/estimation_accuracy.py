@@ -313,6 +313,7 @@ def compare_models(sup, results, finger: int, holds: list, rows: list | None = N
     cands, installed = model_files(sup.cfg, finger)
     if installed is None:
         return
+    from softhand import force_models as FM
     from softhand.force_models import model_name
 
     chosen = model_name(installed)
@@ -331,7 +332,9 @@ def compare_models(sup, results, finger: int, holds: list, rows: list | None = N
             continue
         es = [x for x, ok in zip(errs, steady) if ok and x.size]
         es = np.concatenate(es) if es else np.zeros(0)
-        out[name] = {"single_error_max_n": float(np.max(np.abs(e))), "single_error_rms_n": float(np.sqrt(np.mean(e ** 2))),
+        st = FM.error_stats(e, seed=results.seed if isinstance(results.seed, int) else 1)
+        out[name] = {"single_error_rms_ci95_n": st["rms_ci95_n"], "single_error_max_ci95_n": st["max_ci95_n"],
+                     "single_error_max_n": float(np.max(np.abs(e))), "single_error_rms_n": float(np.sqrt(np.mean(e ** 2))),
                      "single_error_p95_n": float(np.percentile(np.abs(e), 95)), "n": int(e.size),
                      "mean_error_n": float(np.mean(e)), "degree": int(model.degree),
                      "gain": float(model.gain or 1.0), "scale_n": int(model.scale_n or 0),
@@ -362,17 +365,21 @@ def models_markdown(m: dict) -> str:
     chosen = m.get("model_chosen")
     paper = models.get("paper")
     fmt = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
-    L = ["| model | single RMS (N) | single max (N) | p95 (N) | mean (N) | RMS / paper | readings | "
-         "steady holds: RMS (N) | max (N) | readings |",
+    ci = lambda v: "" if not v else f" [{v[0]:.3f}, {v[1]:.3f}]"  # noqa: E731
+    L = ["| model | single RMS (N) [95 % CI] | single max (N) [95 % CI] | p95 (N) | mean (N) | RMS / paper | "
+         "readings | steady holds: RMS (N) | max (N) | readings |",
          "|---|---|---|---|---|---|---|---|---|---|"]
     for name in sorted(models, key=lambda k: (k != "paper", k)):
         v = models[name]
         ratio = v["single_error_rms_n"] / paper["single_error_rms_n"] if paper else float("nan")
-        L.append(f"| {name}{' (chosen)' if name == chosen else ''} | {v['single_error_rms_n']:.3f} | "
-                 f"{v['single_error_max_n']:.3f} | {v['single_error_p95_n']:.3f} | {v['mean_error_n']:+.3f} | "
+        L.append(f"| {name}{' (chosen)' if name == chosen else ''} | {v['single_error_rms_n']:.3f}"
+                 f"{ci(v.get('single_error_rms_ci95_n'))} | {v['single_error_max_n']:.3f}"
+                 f"{ci(v.get('single_error_max_ci95_n'))} | {v['single_error_p95_n']:.3f} | {v['mean_error_n']:+.3f} | "
                  f"{ratio:.2f} | {v['n']} | {fmt(v.get('steady_single_error_rms_n'))} | "
                  f"{fmt(v.get('steady_single_error_max_n'))} | {v.get('steady_n', '-')} |")
-    L += ["", f"Steady holds: the distances whose scale stayed within {DRIFT_WARN_N:g} N of the reference "
+    L += ["", "Intervals: moving-block bootstrap over the single readings (blocks of 30, softhand.force_models."
+              "error_stats); the max's interval is the spread between resamples, never above the sample max.",
+          "", f"Steady holds: the distances whose scale stayed within {DRIFT_WARN_N:g} N of the reference "
               f"({', '.join(f'{d:g}' for d in m.get('steady_distances_mm') or []) or 'none'} mm)."]
     if "model_target_met" in m:
         c = models[chosen]

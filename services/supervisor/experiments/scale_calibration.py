@@ -171,10 +171,12 @@ def replay(cfg, finger: int, model, frames) -> dict[str, np.ndarray]:
     for fr in frames:
         st = est.step(fr)[0]
         rows.append((fr.t_ns, st.force_measured_n, st.bend_deg, st.force_internal_n, st.force_contact_raw_n,
-                     st.force_contact_n, ch.predictor.last_fi))
-    a = np.array(rows, dtype=float).reshape(-1, 7)
+                     st.force_contact_n, ch.predictor.last_fi if ch.predictor is not None else 0.0,
+                     ch.pressure_kpa))
+    a = np.array(rows, dtype=float).reshape(-1, 8)
     return {"t_ns": a[:, 0], "force_measured_n": a[:, 1], "bend_deg": a[:, 2], "force_internal_n": a[:, 3],
-            "force_contact_raw_n": a[:, 4], "force_contact_n": a[:, 5], "model_internal_n": a[:, 6]}
+            "force_contact_raw_n": a[:, 4], "force_contact_n": a[:, 5], "model_internal_n": a[:, 6],
+            "pressure_kpa": a[:, 7]}
 
 
 def reference_at(cap, t_ns: np.ndarray, windows, readings=None) -> np.ndarray:
@@ -219,10 +221,16 @@ def collect_presses(sup: Supervisor, fingers, distances=SCALE_DISTANCES_MM) -> d
     return out
 
 
-def _series(cfg, finger: int, fit, presses) -> list[tuple]:
-    """Per press: (raw, F_i, load_s, reference, {span: hysteresis state}) of the uncorrected family
-    model on its readings (the states computed over the whole press, then cut to the readings)."""
+def _series(cfg, finger: int, fit, presses, p_free=None) -> list[tuple]:
+    """Per press: (raw, F_i, load_s, reference, {span: hysteresis state}, q) of the uncorrected family
+    model on its readings (the states computed over the whole press, then cut to the readings);
+    q = filtered pressure - P_free(bend) with `p_free` (FM.PressureFit on the fit's basis), else None."""
     base = fit.to_model(finger, "scale calibration")
+    pm = None
+    if p_free is not None:
+        pf = copy.deepcopy(fit)
+        pf.pressure_coeffs, pf.pressure_gain_n_per_kpa = p_free.coeffs, 0.0
+        pm = FM.ModelEvaluator(pf.to_model(finger, "P_free"))
     out = []
     for _d, frames, t_ns, ref in presses:
         r = replay(cfg, finger, base, frames)
@@ -231,82 +239,117 @@ def _series(cfg, finger: int, fit, presses) -> list[tuple]:
         load = FM.load_time(t_ns / 1e9, raw, cfg.estimator.contact_on_n)
         ok = np.isfinite(ref)
         hyst = {sp: FM.hysteresis_series(r["force_measured_n"], sp)[ok] for sp in FM.HYST_SPANS}
-        out.append((raw[ok], fi[ok], load[ok], ref[ok], hyst))
+        q = None if pm is None else (r["pressure_kpa"] - FM.pressure_free_series(pm, r["bend_deg"]))[ok]
+        out.append((raw[ok], fi[ok], load[ok], ref[ok], hyst, q))
     return out
 
 
 def _fit(series: list) -> FM.ScaleFit:
     cat = [np.concatenate([s[c] for s in series]) for c in range(4)]
     hyst = {sp: np.concatenate([s[4][sp] for s in series]) for sp in FM.HYST_SPANS}
-    return FM.fit_scale_correction(*cat, hyst_u=hyst)
+    q = None if series[0][5] is None else np.concatenate([s[5] for s in series])
+    return FM.fit_scale_correction(*cat, hyst_u=hyst, pressure_q_kpa=q)
 
 
 def _segments(series: list) -> list[tuple]:
     """Split each press's readings into its kept windows (one force each): the held-out folds."""
     out = []
-    for raw, fi, load, ref, hyst in series:
+    for raw, fi, load, ref, hyst, q in series:
         cut = np.flatnonzero(np.abs(np.diff(ref)) > 0.15) + 1  # a step between two windows' forces
         for idx in np.split(np.arange(ref.size), cut):
             if idx.size >= 10:
-                out.append((raw[idx], fi[idx], load[idx], ref[idx], {sp: u[idx] for sp, u in hyst.items()}))
+                out.append((raw[idx], fi[idx], load[idx], ref[idx], {sp: u[idx] for sp, u in hyst.items()},
+                            None if q is None else q[idx]))
     return out
 
 
-def apply_scale(cfg, finger: int, cands: dict, presses: list) -> dict:
+def apply_scale(cfg, finger: int, cands: dict, presses: list, free_pressure=None) -> dict:
     """For each family: the uncorrected model's error on the scale, and a corrected variant `<family>+scale`.
 
     The paper's model stays as it is (`paper`, the paper's method); `<family>+scale` is added to
     `cands` with its gain/offset/F_i share/creep/hysteresis fitted on every press, and its held-out
-    error from leaving out each held force (window) in turn. held_out_rms_n of every candidate is
-    the root of the mean of the free-space and the scale mean squares. Returns per-name metrics.
+    error from leaving out each held force (window) in turn. With `free_pressure` = (bend_deg,
+    pressure_kpa) of the free-space ramps (filtered like the estimator), `<family>+pressure` too:
+    P_free(bend) fitted on them and `k (P - P_free)` one more column (decision 0026). held_out_rms_n
+    of every candidate is the root of the mean of the free-space and the scale mean squares.
+    Returns per-name metrics.
     """
     info = {}
     for fam in list(cands):
         fit = cands[fam]
         free_rms = max(fit.held_out_rms_n, 0.0)
-        segs = _segments(_series(cfg, finger, fit, presses))
-        if not segs:
+        _scale_one(cfg, finger, cands, fam, fit, free_rms, presses, info, None)
+        if free_pressure is not None and fam + "+scale" in cands:
+            try:
+                pf = FM.fit_pressure_free(free_pressure[0], free_pressure[1], fit.x_offset_deg, fit.x_scale_deg,
+                                          cfg.estimator.max_degree)
+            except ValueError as e:
+                info[fam + "+pressure"] = {"error": str(e)}
+                continue
+            _scale_one(cfg, finger, cands, fam, fit, free_rms, presses, info, pf)
+    return info
+
+
+def _scale_one(cfg, finger: int, cands: dict, fam: str, fit, free_rms: float, presses, info: dict, p_free) -> None:
+    """One corrected candidate: `<fam>+scale` (p_free None) or `<fam>+pressure`."""
+    name = fam + ("+scale" if p_free is None else "+pressure")
+    segs = _segments(_series(cfg, finger, fit, presses, p_free))
+    if not segs:
+        if p_free is None:
             info[fam] = {"error": "no steady scale readings"}
-            continue
+        return
+    if p_free is None:  # the uncorrected family on the scale readings
         ref_all = np.concatenate([sg[3] for sg in segs])
         raw_all = np.concatenate([sg[0] for sg in segs])
         plain_rms = float(np.sqrt(np.mean((np.maximum(raw_all, 0.0) - ref_all) ** 2)))
         fit.held_out_rms_n = math.sqrt(0.5 * (plain_rms ** 2 + free_rms ** 2))
         info[fam] = {"scale_rms_n": plain_rms, "free_space_held_out_rms_n": free_rms,
                      "held_out_rms_n": fit.held_out_rms_n, "scale_readings": int(ref_all.size)}
-        try:
-            sq, cnt = 0.0, 0
-            for j in range(len(segs)):
-                sf = _fit([sg for k, sg in enumerate(segs) if k != j])
-                raw, fi, load, ref, hyst = segs[j]
-                pred = np.maximum(corrected(raw, fi, load, sf, hyst.get(sf.fsr_hyst_span)), 0.0)
-                sq += float(np.sum((pred - ref) ** 2))
-                cnt += ref.size
-            allf = _fit(segs)
-        except ValueError as e:
-            info[fam + "+scale"] = {"error": str(e)}
-            continue
-        scale_rms = math.sqrt(sq / cnt)
-        c = copy.deepcopy(fit)
-        c.gain, c.offset_n, c.internal_gain = allf.gain, allf.offset_n, allf.internal_gain
-        c.creep_per_decade, c.scale_n = allf.creep_per_decade, allf.n
-        c.fsr_hyst, c.fsr_hyst_span = allf.fsr_hyst, allf.fsr_hyst_span
-        c.held_out_rms_n = math.sqrt(0.5 * (scale_rms ** 2 + free_rms ** 2))
-        cands[fam + "+scale"] = c
-        info[fam + "+scale"] = {"gain": allf.gain, "offset_n": allf.offset_n, "internal_gain": allf.internal_gain,
-                                "creep_per_decade": allf.creep_per_decade, "fsr_hyst": allf.fsr_hyst,
-                                "fsr_hyst_span": allf.fsr_hyst_span, "scale_readings": allf.n,
-                                "scale_rms_uncorrected_n": allf.rms_before_n, "scale_rms_fit_n": allf.rms_after_n,
-                                "scale_held_out_rms_n": scale_rms, "scale_held_out_folds": len(segs),
-                                "free_space_held_out_rms_n": free_rms, "held_out_rms_n": c.held_out_rms_n}
-    return info
+    try:
+        sq, cnt = 0.0, 0
+        for j in range(len(segs)):
+            sf = _fit([sg for k, sg in enumerate(segs) if k != j])
+            raw, fi, load, ref, hyst, q = segs[j]
+            pred = np.maximum(corrected(raw, fi, load, sf, hyst.get(sf.fsr_hyst_span), q), 0.0)
+            sq += float(np.sum((pred - ref) ** 2))
+            cnt += ref.size
+        allf = _fit(segs)
+    except ValueError as e:
+        info[name] = {"error": str(e)}
+        return
+    scale_rms = math.sqrt(sq / cnt)
+    c = copy.deepcopy(fit)
+    c.gain, c.offset_n, c.internal_gain = allf.gain, allf.offset_n, allf.internal_gain
+    c.creep_per_decade, c.scale_n = allf.creep_per_decade, allf.n
+    c.fsr_hyst, c.fsr_hyst_span = allf.fsr_hyst, allf.fsr_hyst_span
+    if p_free is not None:
+        c.pressure_coeffs, c.pressure_gain_n_per_kpa = list(p_free.coeffs), allf.pressure_gain_n_per_kpa
+    c.held_out_rms_n = math.sqrt(0.5 * (scale_rms ** 2 + free_rms ** 2))
+    try:  # a fit outside the model file's ranges (e.g. the pressure taking the whole weight) is no candidate
+        c.to_model(finger, "check")
+    except C.ContractError as e:
+        info[name] = {"error": f"fit outside the model file's ranges: {e}"}
+        return
+    cands[name] = c
+    info[name] = {"gain": allf.gain, "offset_n": allf.offset_n, "internal_gain": allf.internal_gain,
+                  "creep_per_decade": allf.creep_per_decade, "fsr_hyst": allf.fsr_hyst,
+                  "fsr_hyst_span": allf.fsr_hyst_span, "scale_readings": allf.n,
+                  "scale_rms_uncorrected_n": allf.rms_before_n, "scale_rms_fit_n": allf.rms_after_n,
+                  "scale_held_out_rms_n": scale_rms, "scale_held_out_folds": len(segs),
+                  "free_space_held_out_rms_n": free_rms, "held_out_rms_n": c.held_out_rms_n}
+    if p_free is not None:
+        info[name].update({"pressure_gain_n_per_kpa": allf.pressure_gain_n_per_kpa,
+                           "pressure_free_degree": p_free.degree,
+                           "pressure_free_residual_std_kpa": p_free.residual_std_kpa})
 
 
-def corrected(raw, fi, load, sf, hyst_u=None) -> np.ndarray:
+def corrected(raw, fi, load, sf, hyst_u=None, q=None) -> np.ndarray:
     """The same correction ModelEvaluator applies in contact, vectorised (for held-out errors)."""
     r = raw / (1.0 + sf.fsr_hyst * hyst_u) if (hyst_u is not None and sf.fsr_hyst > 0.0) else raw
-    out = np.where(raw > 0.0, np.maximum(sf.gain * r + sf.offset_n + sf.internal_gain * np.maximum(fi, 0.0), 0.0),
-                   raw)
+    lin = sf.gain * r + sf.offset_n + sf.internal_gain * np.maximum(fi, 0.0)
+    if q is not None and sf.pressure_gain_n_per_kpa != 0.0:
+        lin = lin + sf.pressure_gain_n_per_kpa * np.where(np.isfinite(q), q, 0.0)
+    out = np.where(raw > 0.0, np.maximum(lin, 0.0), raw)
     return out / (1.0 + sf.creep_per_decade * np.log10(1.0 + load))
 
 
@@ -321,5 +364,7 @@ def save_presses(path, presses: dict) -> None:
             arrs[p + "board_us"] = np.array([f.board_us for f in frames], dtype=np.int64)
             arrs[p + "flex_adc"] = np.array([f.flex_adc for f in frames], dtype=np.int32)
             arrs[p + "fsr_adc"] = np.array([f.fsr_adc for f in frames], dtype=np.int32)
+            arrs[p + "pressure_adc"] = np.array([f.pressure_adc for f in frames], dtype=np.int32)
+            arrs[p + "pressure_kpa"] = np.array([f.pressure_kpa for f in frames], dtype=float)
             arrs[p + "reference_n"] = ref
     np.savez_compressed(path, **arrs)
