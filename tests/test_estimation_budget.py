@@ -15,7 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 
 import estimation_budget as B  # noqa: E402
 
-pytestmark = [pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.timeout(120), pytest.mark.extended]  # ~4.5 s at load 5: outside the default budget
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +33,10 @@ def small():
 def test_every_family_with_its_pressure_variant_is_fitted_and_compared_on_the_same_readings(small):
     rig, cands, info, chosen, holds = small
     assert {"paper", "paper+scale", "paper+pressure", "conductance+pressure"} <= set(cands)
-    assert 0.01 < cands["paper+pressure"].pressure_gain_n_per_kpa < 0.5 or "error" not in info["paper+pressure"]
+    # the board reads the valve's line pressure, ahead of the chamber on a ramp: P_free(bend) fits tightly
+    # only through the fitted lag (without it the residual is ~6 kPa on these ramps)
+    assert info["paper+pressure"]["pressure_tau_s"] > 0.0
+    assert info["paper+pressure"]["pressure_free_residual_std_kpa"] < 3.0
     r = B.budget(rig.cfg, cands, chosen, holds)
     ns = {v["n"] for v in r["models"].values()}
     assert ns == {r["readings"]} and r["readings"] >= 50  # one set of readings for every model

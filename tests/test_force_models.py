@@ -272,10 +272,13 @@ def test_evaluator_adds_the_pressure_term_in_contact_only_and_not_without_a_pres
     assert raw_nan == pytest.approx(2.0 - predict(ff, 50.0), rel=1e-9)  # no pressure: the strip alone
 
 
-def test_pressure_fields_go_together_and_survive_the_file():
+def test_pressure_fields_go_together_and_survive_the_file(tmp_path):
+    from softhand.fitting import load_model, save_model
+
     ff, _pf = pressure_model(0.05)
     m = ff.to_model(2, "t")
-    back = model_from_dict(m.to_dict())
+    save_model(m, tmp_path / "finger2.json")
+    back = load_model(tmp_path / "finger2.json", 2)
     assert back.pressure_coeffs == pytest.approx(m.pressure_coeffs) and back.pressure_gain_n_per_kpa == 0.05
     d = m.to_dict()
     d["pressure_gain_n_per_kpa"] = None
@@ -294,12 +297,13 @@ def test_estimator_feeds_the_filtered_frame_pressure_to_a_pressure_model():
     est = Estimator(cfg, fingers=(1,))
     est.set_model(1, ff.to_model(1, "t"), now=True)
     ch = est.channels[1]
-    states = []
+    states, seen = [], []
     for k, kpa in enumerate((30.0, 30.0, 50.0, 50.0, 50.0)):
         fr = SensorFrame(seq=k + 1, t_ns=k * 16_666_667, board_us=k * 16_667, flex_adc=[600, 600, 600],
                          fsr_adc=[700, 0, 0], pressure_adc=[0, 0, 0], pressure_kpa=[kpa, 0.0, 0.0])
         states.append(est.step(fr)[0])
-    assert ch.pressure_kpa == pytest.approx(50.0)  # through the same 2-sample filter as F_m and bend
+        seen.append(ch.pressure_kpa)
+    assert seen == pytest.approx([30.0, 30.0, 40.0, 50.0, 50.0])  # the same 2-sample filter as F_m and bend
     bend, f_m = states[-1].bend_deg, states[-1].force_measured_n
     expect = f_m - predict(ff, bend) + 0.07 * (50.0 - ch.predictor.pressure_free(bend))
     assert states[-1].force_contact_raw_n == pytest.approx(expect, rel=1e-9)
@@ -342,3 +346,21 @@ def test_effective_n_of_white_and_correlated_errors():
     for k in range(1, ar.size):
         ar[k] = 0.8 * ar[k - 1] + white[k]
     assert FM.effective_n(ar) == pytest.approx(20000 * 0.2 / 1.8, rel=0.3)
+
+
+def test_pressure_free_fit_finds_the_line_to_chamber_lag():
+    """The board reads the line pressure; the chamber behind its restriction lags it by 0.15 s, and the
+    bend follows the chamber: with the sample times the fit lags the line by the tau that fits best."""
+    t = np.arange(0.0, 24.0, 1 / 60)
+    line = 60.0 * np.clip(np.mod(t, 2.0), 0.0, 1.0) * (np.mod(t, 2.0) < 1.0)  # 1 s ramps, then vented
+    chamber = FM.lag_series(line, t, 0.15)
+    bend = 120.0 * (1.0 - np.exp(-chamber / 65.0))
+    ff = FM.fit_family("paper", bend, 1e-3 * bend, 3)
+    plain = FM.fit_pressure_free(bend, line, ff.x_offset_deg, ff.x_scale_deg, 6)
+    lagged = FM.fit_pressure_free(bend, line, ff.x_offset_deg, ff.x_scale_deg, 6, t_s=t)
+    assert lagged.tau_s == 0.15 and lagged.residual_std_kpa < 0.05 * plain.residual_std_kpa
+    ff.pressure_coeffs, ff.pressure_gain_n_per_kpa, ff.pressure_tau_s = lagged.coeffs, 0.07, lagged.tau_s
+    ev = FM.ModelEvaluator(ff.to_model(1, "t"))
+    for p in line[:90]:  # the evaluator's lag is the fit's, frame by frame
+        ev(0.0, 10.0, 1 / 60, float(p))
+    assert ev.p_lag == pytest.approx(chamber[89], rel=1e-9)

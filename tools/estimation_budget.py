@@ -15,7 +15,7 @@ The budget: per sensor frame the tool also builds the frames the same physical s
 with one sensor nuisance removed, with the SAME noise draws (the sim's formulas of
 services/sim_board/fingers.RealFinger, reproduced here and checked against it on every frame):
 
-- `no-noise`: no FSR or flex ADC noise (still 10-bit quantised);
+- `no-noise`: no FSR or flex ADC noise (still 10-bit quantised); `no-fsr-noise`, `no-flex-noise`: one of them;
 - `no-fsr-memory`: the FSR without its hysteresis and creep;
 - `no-flex-memory`: the flex sensor reading the true bend (no play, no relaxation);
 - `ideal-sensors`: all three removed.
@@ -52,12 +52,14 @@ from softhand_services.supervisor.experiments import scale_calibration as SC
 
 FINGER = 3
 FAR_MM = 500.0
-VARIANTS = {  # name: (noise, fsr memory, flex memory)
-    "live": (True, True, True),
-    "no-noise": (False, True, True),
-    "no-fsr-memory": (True, False, True),
-    "no-flex-memory": (True, True, False),
-    "ideal-sensors": (False, False, False),
+VARIANTS = {  # name: (FSR noise, flex noise, FSR memory, flex memory)
+    "live": (True, True, True, True),
+    "no-noise": (False, False, True, True),
+    "no-fsr-noise": (False, True, True, True),
+    "no-flex-noise": (True, False, True, True),
+    "no-fsr-memory": (True, True, False, True),
+    "no-flex-memory": (True, True, True, False),
+    "ideal-sensors": (False, False, False, False),
 }
 PWM_PERIOD_S = 256 * 130e-6  # deploy/firmware/src/hw.h: 256 ticks of 130 us
 ACCURACY_DISTANCES_MM = (20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 55.0)
@@ -143,11 +145,12 @@ class Rig:
         self.seq += 1
         t_ns = int(round(h.t * 1e9))
         frames = {}
-        for name, (noise, fsr_mem, flex_mem) in VARIANTS.items():
+        for name, (fsr_noise, flex_noise, fsr_mem, flex_mem) in VARIANTS.items():
             fl, fs = [], []
             for fg, (nf, ns) in zip(h.fingers, draws):
-                fl.append(sensors.adc_from_ratio(flex_ratio(fg, nf if noise else 0.0, flex_mem), fg.flex_c.adc_max))
-                fs.append(sensors.adc_from_ratio(fsr_ratio(fg, share, ns if noise else 0.0, fsr_mem),
+                fl.append(sensors.adc_from_ratio(flex_ratio(fg, nf if flex_noise else 0.0, flex_mem),
+                                                 fg.flex_c.adc_max))
+                fs.append(sensors.adc_from_ratio(fsr_ratio(fg, share, ns if fsr_noise else 0.0, fsr_mem),
                                                  fg.fsr_c.adc_max))
             frames[name] = SensorFrame(seq=self.seq, t_ns=t_ns, board_us=int(h.t * 1e6) & 0xFFFFFFFF,
                                        flex_adc=fl, fsr_adc=fs, pressure_adc=list(press_adc), pressure_kpa=kpa)
@@ -339,12 +342,12 @@ def accuracy_hold(rig: Rig, d_mm: float, trial_seed: int, ref_n: float = 2.0, ho
 def free_space(cfg, rows) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(bend, F_m, pressure) of the free-space ramps through the estimator with no model."""
     r = SC.replay(cfg, FINGER, None, [row["frames"]["live"] for row in rows])
-    return r["bend_deg"], r["force_measured_n"], r["pressure_kpa"]
+    return r["bend_deg"], r["force_measured_n"], r["pressure_kpa"], r["t_ns"] / 1e9
 
 
 def calibrate(cfg, ramp_rows, presses, pressure: bool = True) -> tuple[dict, dict, str]:
     """Every family (calibration.fit_candidates), their +scale and +pressure corrections, the choice."""
-    b, fm, kpa = free_space(cfg, ramp_rows)
+    b, fm, kpa, t_s = free_space(cfg, ramp_rows)
     beta = float(cfg.finger(FINGER).fsr.exponent)
     md = cfg.estimator.max_degree
     cands = {}
@@ -359,7 +362,7 @@ def calibrate(cfg, ramp_rows, presses, pressure: bool = True) -> tuple[dict, dic
     for d, rows, windows in presses:
         frames = [r["frames"]["live"] for r in rows]
         sc_presses.append((d, frames, np.array([fr.t_ns for fr in frames], dtype=float), reference(rows, windows)))
-    info = SC.apply_scale(cfg, FINGER, cands, sc_presses, (b, kpa) if pressure else None)
+    info = SC.apply_scale(cfg, FINGER, cands, sc_presses, (b, kpa, t_s) if pressure else None)
     gates = FM.Gates.from_config(cfg.estimator)
     ok = {k: v for k, v in cands.items() if not FM.check_gates(v.to_model(FINGER, "budget"), gates)}
     return cands, info, FM.choose(ok or cands)
@@ -414,6 +417,11 @@ def budget(cfg, cands: dict, chosen: str, holds, seed: int = 1, limit_n: float =
         est[name] = e
         out["models"][name] = FM.error_stats(e - tr["scale_n"], seed=seed)
         out["models"][name]["mean_n"] = float(np.mean(e - tr["scale_n"])) if e.size else None
+    plain = [k for k in est if not k.endswith("+pressure") and k != chosen]
+    if chosen.endswith("+pressure") and plain:  # the pressure regressor against the best model without it
+        rival = min(plain, key=lambda k: out["models"][k]["rms_n"])
+        out["pressure_vs_best_without"] = {"rival": rival, **FM.paired_difference(
+            est[chosen] - tr["scale_n"], est[rival] - tr["scale_n"], seed=seed)}
     paper = out["models"].get("paper", {}).get("rms_n")
     for v in out["models"].values():
         v["rms_over_paper"] = v["rms_n"] / paper if paper else None
@@ -429,6 +437,14 @@ def budget(cfg, cands: dict, chosen: str, holds, seed: int = 1, limit_n: float =
     parts["model, ideal sensors vs ripple-free force"] = var["ideal-sensors"] - tr["force_mean_n"]
     total = live - tr["scale_n"]
     k = int(np.argmax(np.abs(total))) if total.size else 0
+    sizes = [sum(1 for row in rows if a <= row["t_s"] <= b) for rows, (a, b) in holds]
+    edges = np.cumsum([0] + sizes)
+    out["per_hold"] = [{"rms_n": float(np.sqrt(np.mean(total[i:j] ** 2))), "max_n": float(np.max(np.abs(total[i:j]))),
+                        "mean_n": float(np.mean(total[i:j])),
+                        "parts_rms_n": {name: float(np.sqrt(np.mean(p[i:j] ** 2))) for name, p in parts.items()},
+                        "parts_mean_n": {name: float(np.mean(p[i:j])) for name, p in parts.items()}}
+                       for i, j in zip(edges[:-1], edges[1:]) if j > i]
+    out["worst_hold"] = int(np.searchsorted(edges, k, side="right") - 1)
     out["budget"] = {name: {"rms_n": float(np.sqrt(np.mean(p ** 2))), "max_n": float(np.max(np.abs(p))),
                             "at_worst_reading_n": float(p[k])} for name, p in parts.items()}
     out["worst_reading"] = {"error_n": float(total[k]), "index": k, "scale_n": float(tr["scale_n"][k])}
@@ -464,13 +480,16 @@ def run(seed: int = 1, n_ramps: int = 12, press_mm=SC.SCALE_DISTANCES_MM, acc_mm
         h = accuracy_hold(rig, d, seed * 2000 + k, hold_s=hold_s)
         (holds.append(h) if h is not None else skipped.append(d))
     out = budget(cfg, cands, chosen, holds, seed)
+    for row, d in zip(out["per_hold"], [d for d in acc_mm if d not in skipped]):
+        row["distance_mm"] = d
     out.update({"seed": seed, "ramps": n_ramps, "press_mm": list(press_mm), "accuracy_mm": list(acc_mm),
                 "skipped_mm": skipped, "sim_s": rig.hand.t,
                 "calibration": {k: {kk: vv for kk, vv in v.items() if isinstance(vv, (int, float, str))}
                                 for k, v in info.items()},
                 "held_out_rms_n": {k: v.held_out_rms_n for k, v in cands.items()},
                 "pressure_gain_n_per_kpa": {k: v.pressure_gain_n_per_kpa for k, v in cands.items()
-                                            if v.pressure_coeffs is not None}})
+                                            if v.pressure_coeffs is not None},
+                "pressure_tau_s": {k: v.pressure_tau_s for k, v in cands.items() if v.pressure_coeffs is not None}})
     return out
 
 
@@ -506,6 +525,20 @@ def markdown(r: dict) -> str:
         wo = c.get(f"without {name.split(' ', 1)[1]}") if name.startswith("sensor ") else None
         L.append(f"| {name} | {v['rms_n']:.3f} | {v['max_n']:.3f} | {v['at_worst_reading_n']:+.3f} | "
                  f"{f3(wo['max_n']) if wo else '-'} |")
+    if r.get("per_hold"):
+        names = list(r["per_hold"][0]["parts_mean_n"])
+        L += ["", "Per hold, the chosen model (mean of each part over the hold, N):", "",
+              "| distance (mm) | RMS (N) | max (N) | mean (N) | " + " | ".join(names) + " |",
+              "|---|---|---|---|" + "---|" * len(names)]
+        for h in r["per_hold"]:
+            L.append(f"| {h.get('distance_mm', '-')} | {h['rms_n']:.3f} | {h['max_n']:.3f} | {h['mean_n']:+.3f} | "
+                     + " | ".join(f"{h['parts_mean_n'][n]:+.3f}" for n in names) + " |")
+    pv = r.get("pressure_vs_best_without")
+    if pv:
+        L += ["", f"The chosen `{r['chosen']}` against the best model without the pressure, `{pv['rival']}`, on the same "
+                  f"readings (paired block bootstrap): RMS {pv['rms_diff_n']:+.4f} N [{pv['rms_diff_ci95_n'][0]:+.4f}, "
+                  f"{pv['rms_diff_ci95_n'][1]:+.4f}] ({pv['rms_word']}), max {pv['max_diff_n']:+.4f} N "
+                  f"[{pv['max_diff_ci95_n'][0]:+.4f}, {pv['max_diff_ci95_n'][1]:+.4f}] ({pv['max_word']})."]
     for name, v in (r.get("what_if") or {}).items():
         L += ["", f"What-if (not the estimator's configuration), the chosen model with the {name} (F_m keeps "
                   f"its 2-frame filter): RMS {v['rms_n']:.3f} N {ci(v['rms_ci95_n'])}, max {v['max_n']:.3f} N "

@@ -346,6 +346,9 @@ class CalibrationModel(Message):
                                "scaled basis as `coeffs`; nil: no pressure term"] = None
     pressure_gain_n_per_kpa: Annotated[float | None, Range(-10.0, 10.0),
                                        "in contact + k (pressure - P_free(bend)), --scale; nil: 0"] = None
+    pressure_tau_s: Annotated[float | None, Range(0.0, 10.0), Unit("s"),
+                              "first-order lag from the valve's line pressure to the chamber's, fitted in free "
+                              "space with P_free; nil: 0 (none)"] = None
 
     @property
     def family_name(self) -> str:

@@ -97,6 +97,7 @@ class FamilyFit:
     scale_n: int = 0
     pressure_coeffs: list[float] | None = None  # P_free(bend) in kPa, the same scaled bend basis
     pressure_gain_n_per_kpa: float = 0.0
+    pressure_tau_s: float = 0.0
     extra: dict = field(default_factory=dict)
 
     def to_model(self, finger: int, source: str = "", created_ns: int | None = None) -> CalibrationModel:
@@ -118,6 +119,7 @@ class FamilyFit:
             scale_n=int(self.scale_n),
             pressure_coeffs=None if self.pressure_coeffs is None else [float(c) for c in self.pressure_coeffs],
             pressure_gain_n_per_kpa=float(self.pressure_gain_n_per_kpa) if self.pressure_coeffs is not None else None,
+            pressure_tau_s=float(self.pressure_tau_s) if self.pressure_coeffs is not None else None,
         ).validate()
 
 
@@ -213,7 +215,7 @@ class ModelEvaluator:
 
     __slots__ = ("model", "family", "degree", "lo", "hi", "off", "inv_scale", "r_load", "r_unl", "beta",
                  "inv_beta", "tracker", "gain", "offset", "h", "creep", "load_s", "corrected", "on_n", "last_fi",
-                 "hyst", "play", "r_press", "k_press")
+                 "hyst", "play", "r_press", "k_press", "tau_press", "p_lag")
 
     def __init__(self, model, contact_on_n: float = 0.15):
         self.model = model
@@ -239,6 +241,8 @@ class ModelEvaluator:
         pc = getattr(model, "pressure_coeffs", None)
         self.r_press = tuple(float(c) for c in reversed(pc)) if pc else None
         self.k_press = opt(model, "pressure_gain_n_per_kpa", 0.0) if pc else 0.0
+        self.tau_press = opt(model, "pressure_tau_s", 0.0) if pc else 0.0
+        self.p_lag = math.nan  # the line pressure through the fitted lag: the chamber's, as P_free knows it
         self.corrected = not (self.gain == 1.0 and self.offset == 0.0 and self.h == 0.0 and self.creep == 0.0
                               and self.play is None and self.k_press == 0.0)
         self.load_s = 0.0
@@ -260,6 +264,13 @@ class ModelEvaluator:
     def __call__(self, f_m: float, bend_deg: float, dt_s: float = 0.0,
                  pressure_kpa: float = math.nan) -> tuple[float, float]:
         unl = self.tracker.update(bend_deg) if self.tracker is not None else False
+        if self.r_press is not None and pressure_kpa == pressure_kpa:
+            pl = self.p_lag
+            if pl != pl or self.tau_press <= 0.0:
+                pl = pressure_kpa
+            elif dt_s > 0.0:
+                pl += (pressure_kpa - pl) * (1.0 - math.exp(-dt_s / self.tau_press))
+            self.p_lag = pl
         p = self.internal_domain(bend_deg, unl)
         if self.beta == 1.0:
             f_i = p
@@ -274,7 +285,7 @@ class ModelEvaluator:
         if raw > 0.0:  # in contact: the per-part correction from the reference presses, never below 0
             raw = self.gain * raw / (1.0 + self.hyst * u) + self.offset + self.h * (f_i if f_i > 0.0 else 0.0)
             if self.k_press != 0.0 and pressure_kpa == pressure_kpa:  # not NaN
-                raw += self.k_press * (pressure_kpa - self.pressure_free(bend_deg))
+                raw += self.k_press * (self.p_lag - self.pressure_free(bend_deg))
             raw = raw if raw > 0.0 else 0.0
         if raw > self.on_n:
             self.load_s += dt_s
@@ -403,23 +414,52 @@ def fit_scale_correction(raw_n, internal_n, load_s, reference_n, min_n: int = 20
 
 @dataclass
 class PressureFit:
-    """P_free(bend) in kPa on a given scaled bend basis, the degree by BIC."""
+    """P_free(bend) in kPa on a given scaled bend basis, the degree by BIC, the line-to-chamber lag."""
 
     degree: int
     coeffs: list[float]
     bic: list[float]
     residual_std_kpa: float
     n: int
+    tau_s: float = 0.0
+
+
+PRESSURE_TAUS_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.45, 0.7)  # line -> restriction -> chamber: tens to hundreds of ms
+
+
+def lag_series(pressure_kpa, t_s, tau_s: float) -> np.ndarray:
+    """First-order lag of a sampled pressure (the evaluator's, vectorised over a recording)."""
+    p = np.asarray(pressure_kpa, dtype=float).reshape(-1)
+    if tau_s <= 0.0 or p.size == 0:
+        return p.copy()
+    dt = np.diff(np.asarray(t_s, dtype=float).reshape(-1), prepend=float(np.asarray(t_s).reshape(-1)[0]))
+    a = 1.0 - np.exp(-np.maximum(dt, 0.0) / tau_s)
+    out = np.empty_like(p)
+    acc = p[0]
+    for j in range(p.size):
+        acc += (p[j] - acc) * a[j]
+        out[j] = acc
+    return out
 
 
 def fit_pressure_free(bend_deg, pressure_kpa, x_offset_deg: float, x_scale_deg: float,
-                      max_degree: int = 8) -> PressureFit:
+                      max_degree: int = 8, t_s=None, taus_s=PRESSURE_TAUS_S) -> PressureFit:
     """The pressure that holds each bend in free space: least squares on the free-space ramps.
 
     On the basis of the force model it joins (x_offset_deg, x_scale_deg), so one clamped `u`
-    serves both polynomials per frame. Up- and down-ramps are fitted together: the pneumatic lag
-    and the silicone's hysteresis scatter around P_free, they are not part of it.
+    serves both polynomials per frame. The board reads the valve's line pressure, which on a ramp
+    runs ahead of the chamber behind its restriction: with the sample times `t_s`, the line
+    pressure is lagged by each tau of `taus_s` and the tau whose P_free fits tightest (residual
+    std) is kept. The silicone's hysteresis scatters around P_free; it is not part of it.
     """
+    if t_s is None:
+        return _fit_pressure_free(bend_deg, pressure_kpa, x_offset_deg, x_scale_deg, max_degree)
+    fits = [_fit_pressure_free(bend_deg, lag_series(pressure_kpa, t_s, tau), x_offset_deg, x_scale_deg,
+                               max_degree, tau) for tau in taus_s]
+    return min(fits, key=lambda f: f.residual_std_kpa)
+
+
+def _fit_pressure_free(bend_deg, pressure_kpa, x_offset_deg, x_scale_deg, max_degree, tau_s=0.0) -> PressureFit:
     x, y = _check_xy(bend_deg, pressure_kpa)
     if not x_scale_deg > 0.0:
         raise ValueError(f"x_scale_deg {x_scale_deg} must be > 0")
@@ -435,7 +475,8 @@ def fit_pressure_free(bend_deg, pressure_kpa, x_offset_deg: float, x_scale_deg: 
         fits.append((w, rss))
     best = int(np.argmin(bics))
     w, rss = fits[best]
-    return PressureFit(best, [float(c) for c in w], bics, math.sqrt(rss / max(x.size - best - 1, 1)), int(x.size))
+    return PressureFit(best, [float(c) for c in w], bics, math.sqrt(rss / max(x.size - best - 1, 1)), int(x.size),
+                       float(tau_s))
 
 
 def pressure_free_series(model_or_fit, bend_deg) -> np.ndarray:
@@ -473,6 +514,34 @@ def error_stats(err, block: int = 30, n_boot: int = 2000, seed: int = 1, level: 
             "p95_n": float(np.percentile(e, 95)),
             "rms_ci95_n": [float(np.percentile(rms_b, lo)), float(np.percentile(rms_b, hi))],
             "max_ci95_n": [float(np.percentile(max_b, lo)), float(np.percentile(max_b, hi))]}
+
+
+def paired_difference(err_a, err_b, block: int = 30, n_boot: int = 2000, seed: int = 1, level: float = 0.95) -> dict:
+    """Model a against model b on the SAME readings: RMS(a) - RMS(b) and max(a) - max(b), with
+    intervals from one moving-block bootstrap that resamples both alike (so the readings' shared
+    difficulty cancels), and the word: `lower` / `higher` when the interval excludes 0, else
+    `indistinguishable`."""
+    a = np.abs(np.asarray(err_a, dtype=float).reshape(-1))
+    b = np.abs(np.asarray(err_b, dtype=float).reshape(-1))
+    if a.shape != b.shape or not a.size:
+        raise ValueError(f"paired errors need the same readings, got {a.size} and {b.size}")
+    n = a.size
+    bl = max(1, min(int(block), n))
+    rng = np.random.default_rng(seed)
+    starts = rng.integers(0, n, size=(n_boot, int(math.ceil(n / bl))))
+    idx = (starts[:, :, None] + np.arange(bl)[None, None, :]).reshape(n_boot, -1)[:, :n] % n
+    d_rms = np.sqrt(np.mean(a[idx] ** 2, axis=1)) - np.sqrt(np.mean(b[idx] ** 2, axis=1))
+    d_max = np.max(a[idx], axis=1) - np.max(b[idx], axis=1)
+    lo, hi = 100.0 * (1.0 - level) / 2.0, 100.0 * (1.0 + level) / 2.0
+
+    def word(ci):
+        return "lower" if ci[1] < 0.0 else "higher" if ci[0] > 0.0 else "indistinguishable"
+
+    rms_ci = [float(np.percentile(d_rms, lo)), float(np.percentile(d_rms, hi))]
+    max_ci = [float(np.percentile(d_max, lo)), float(np.percentile(d_max, hi))]
+    return {"rms_diff_n": float(np.sqrt(np.mean(a ** 2)) - np.sqrt(np.mean(b ** 2))), "rms_diff_ci95_n": rms_ci,
+            "rms_word": word(rms_ci), "max_diff_n": float(np.max(a) - np.max(b)), "max_diff_ci95_n": max_ci,
+            "max_word": word(max_ci)}
 
 
 def prob_max_below(limit_n: float, sigma_n: float, n_independent: float) -> float:

@@ -308,7 +308,7 @@ def free_pressure(cfg, fingers, cap) -> dict:
         if frames:
             r = replay(cfg, i, None, frames)
             ok = np.isfinite(r["pressure_kpa"]) & np.isfinite(r["bend_deg"])
-            out[i] = (r["bend_deg"][ok], r["pressure_kpa"][ok])
+            out[i] = (r["bend_deg"][ok], r["pressure_kpa"][ok], r["t_ns"][ok] / 1e9)
     return out
 
 

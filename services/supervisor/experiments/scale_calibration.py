@@ -231,6 +231,7 @@ def _series(cfg, finger: int, fit, presses, p_free=None) -> list[tuple]:
         pf = copy.deepcopy(fit)
         pf.pressure_coeffs, pf.pressure_gain_n_per_kpa = p_free.coeffs, 0.0
         pm = FM.ModelEvaluator(pf.to_model(finger, "P_free"))
+        tau = p_free.tau_s
     out = []
     for _d, frames, t_ns, ref in presses:
         r = replay(cfg, finger, base, frames)
@@ -239,7 +240,8 @@ def _series(cfg, finger: int, fit, presses, p_free=None) -> list[tuple]:
         load = FM.load_time(t_ns / 1e9, raw, cfg.estimator.contact_on_n)
         ok = np.isfinite(ref)
         hyst = {sp: FM.hysteresis_series(r["force_measured_n"], sp)[ok] for sp in FM.HYST_SPANS}
-        q = None if pm is None else (r["pressure_kpa"] - FM.pressure_free_series(pm, r["bend_deg"]))[ok]
+        q = None if pm is None else (FM.lag_series(r["pressure_kpa"], r["t_ns"] / 1e9, tau)
+                                     - FM.pressure_free_series(pm, r["bend_deg"]))[ok]
         out.append((raw[ok], fi[ok], load[ok], ref[ok], hyst, q))
     return out
 
@@ -269,7 +271,7 @@ def apply_scale(cfg, finger: int, cands: dict, presses: list, free_pressure=None
     The paper's model stays as it is (`paper`, the paper's method); `<family>+scale` is added to
     `cands` with its gain/offset/F_i share/creep/hysteresis fitted on every press, and its held-out
     error from leaving out each held force (window) in turn. With `free_pressure` = (bend_deg,
-    pressure_kpa) of the free-space ramps (filtered like the estimator), `<family>+pressure` too:
+    pressure_kpa[, t_s]) of the free-space ramps (filtered like the estimator), `<family>+pressure` too:
     P_free(bend) fitted on them and `k (P - P_free)` one more column (decision 0026). held_out_rms_n
     of every candidate is the root of the mean of the free-space and the scale mean squares.
     Returns per-name metrics.
@@ -282,7 +284,8 @@ def apply_scale(cfg, finger: int, cands: dict, presses: list, free_pressure=None
         if free_pressure is not None and fam + "+scale" in cands:
             try:
                 pf = FM.fit_pressure_free(free_pressure[0], free_pressure[1], fit.x_offset_deg, fit.x_scale_deg,
-                                          cfg.estimator.max_degree)
+                                          cfg.estimator.max_degree,
+                                          free_pressure[2] if len(free_pressure) > 2 else None)
             except ValueError as e:
                 info[fam + "+pressure"] = {"error": str(e)}
                 continue
@@ -324,6 +327,7 @@ def _scale_one(cfg, finger: int, cands: dict, fam: str, fit, free_rms: float, pr
     c.fsr_hyst, c.fsr_hyst_span = allf.fsr_hyst, allf.fsr_hyst_span
     if p_free is not None:
         c.pressure_coeffs, c.pressure_gain_n_per_kpa = list(p_free.coeffs), allf.pressure_gain_n_per_kpa
+        c.pressure_tau_s = p_free.tau_s
     c.held_out_rms_n = math.sqrt(0.5 * (scale_rms ** 2 + free_rms ** 2))
     try:  # a fit outside the model file's ranges (e.g. the pressure taking the whole weight) is no candidate
         c.to_model(finger, "check")
@@ -340,7 +344,8 @@ def _scale_one(cfg, finger: int, cands: dict, fam: str, fit, free_rms: float, pr
     if p_free is not None:
         info[name].update({"pressure_gain_n_per_kpa": allf.pressure_gain_n_per_kpa,
                            "pressure_free_degree": p_free.degree,
-                           "pressure_free_residual_std_kpa": p_free.residual_std_kpa})
+                           "pressure_free_residual_std_kpa": p_free.residual_std_kpa,
+                           "pressure_tau_s": p_free.tau_s})
 
 
 def corrected(raw, fi, load, sf, hyst_u=None, q=None) -> np.ndarray:
