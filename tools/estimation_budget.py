@@ -62,6 +62,14 @@ VARIANTS = {  # name: (FSR noise, flex noise, FSR memory, flex memory)
     "ideal-sensors": (False, False, False, False),
 }
 PWM_PERIOD_S = 256 * 130e-6  # deploy/firmware/src/hw.h: 256 ticks of 130 us
+PART_LABELS = {  # budget keys (what removing that variant's nuisance takes away) -> words for the report
+    "sensor no-noise": "sensor ADC noise, FSR and flex",
+    "sensor no-fsr-noise": "of it the FSR's noise",
+    "sensor no-flex-noise": "of it the flex sensor's noise (valve switching included)",
+    "sensor no-fsr-memory": "FSR hysteresis and creep",
+    "sensor no-flex-memory": "flex sensor play and relaxation",
+    "sensor ideal-sensors": "all sensor nuisances together",
+}
 ACCURACY_DISTANCES_MM = (20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 55.0)
 
 
@@ -523,12 +531,12 @@ def markdown(r: dict) -> str:
           "|---|---|---|---|---|"]
     for name, v in r["budget"].items():
         wo = c.get(f"without {name.split(' ', 1)[1]}") if name.startswith("sensor ") else None
-        L.append(f"| {name} | {v['rms_n']:.3f} | {v['max_n']:.3f} | {v['at_worst_reading_n']:+.3f} | "
+        L.append(f"| {PART_LABELS.get(name, name)} | {v['rms_n']:.3f} | {v['max_n']:.3f} | {v['at_worst_reading_n']:+.3f} | "
                  f"{f3(wo['max_n']) if wo else '-'} |")
     if r.get("per_hold"):
         names = list(r["per_hold"][0]["parts_mean_n"])
         L += ["", "Per hold, the chosen model (mean of each part over the hold, N):", "",
-              "| distance (mm) | RMS (N) | max (N) | mean (N) | " + " | ".join(names) + " |",
+              "| distance (mm) | RMS (N) | max (N) | mean (N) | " + " | ".join(PART_LABELS.get(n, n) for n in names) + " |",
               "|---|---|---|---|" + "---|" * len(names)]
         for h in r["per_hold"]:
             L.append(f"| {h.get('distance_mm', '-')} | {h['rms_n']:.3f} | {h['max_n']:.3f} | {h['mean_n']:+.3f} | "
@@ -548,9 +556,30 @@ def markdown(r: dict) -> str:
               f"each single estimate a std of {nf['sigma_n']:.4f} N; over {nf['n_readings']} readings, worth "
               f"{nf['n_independent']:.0f} independent ones, its median maximum is {nf['median_max_n']:.3f} N "
               f"(measured: {nf['max_n']:.3f} N), and the probability that noise alone stays within "
-              f"{nf['limit_n']:g} N is {nf['p_max_below_limit']:.2f}: the noise alone "
-              + ("leaves room for the target" if nf["median_max_n"] < nf["limit_n"] else
-                 "makes the target unreachable for this estimator") + "."]
+              f"{nf['limit_n']:g} N is {nf['p_max_below_limit']:.2f} (Gaussian, independent readings): the noise "
+              + ("alone already exceeds the target on these readings, before any model error"
+                 if nf["max_n"] > nf["limit_n"] else
+                 "alone is expected to exceed the target" if nf["median_max_n"] >= nf["limit_n"] else
+                 "alone leaves room for the target") + "."]
+    return "\n".join(L)
+
+
+def summary(runs: list[dict]) -> str:
+    """One row per run (seed): the chosen model, the paper's, the smallest max, the noise floor, the words."""
+    L = ["| seed | readings | chosen | chosen RMS (N) [95 % CI] | chosen max (N) | RMS / paper | paper RMS / max (N) | "
+         "smallest max (model) | noise alone: std / max (N) | of it flex / FSR noise max (N) | target max "
+         f"<= {EA.TARGET_MAX_N:g} N |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in runs:
+        m, c = r["models"], r["models"][r["chosen"]]
+        best = min(m, key=lambda k: m[k]["max_n"])
+        nf, b = r["noise_floor"], r["budget"]
+        L.append(f"| {r['seed']} | {r['readings']} | `{r['chosen']}` | {c['rms_n']:.3f} [{c['rms_ci95_n'][0]:.3f}, "
+                 f"{c['rms_ci95_n'][1]:.3f}] | {c['max_n']:.3f} | {c['rms_over_paper']:.2f} | "
+                 f"{m['paper']['rms_n']:.3f} / {m['paper']['max_n']:.3f} | {m[best]['max_n']:.3f} (`{best}`) | "
+                 f"{nf['sigma_n']:.3f} / {nf['max_n']:.3f} | {b['sensor no-flex-noise']['max_n']:.3f} / "
+                 f"{b['sensor no-fsr-noise']['max_n']:.3f} | "
+                 f"{'met' if c['max_n'] <= EA.TARGET_MAX_N else 'not met'}; noise alone "
+                 f"{'within' if nf['max_n'] <= EA.TARGET_MAX_N else 'above'} |")
     return "\n".join(L)
 
 
@@ -562,7 +591,14 @@ def main(argv=None) -> int:
     ap.add_argument("--no-pressure", action="store_true", help="skip the +pressure candidates")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--markdown", action="store_true")
+    ap.add_argument("--summarize", type=Path, nargs="+", metavar="RUN.json", help="one table of earlier --json runs")
     a = ap.parse_args(argv)
+    if a.markdown and a.summarize and len(a.summarize) == 1:  # re-render one earlier run
+        print(markdown(json.loads(a.summarize[0].read_text())))
+        return 0
+    if a.summarize:
+        print(summary([json.loads(p.read_text()) for p in a.summarize]))
+        return 0
     r = run(a.seed, a.ramps, hold_s=a.hold_s, pressure=not a.no_pressure)
     if a.json:
         a.json.write_text(json.dumps(r, indent=1))
