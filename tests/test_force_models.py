@@ -364,3 +364,20 @@ def test_pressure_free_fit_finds_the_line_to_chamber_lag():
     for p in line[:90]:  # the evaluator's lag is the fit's, frame by frame
         ev(0.0, 10.0, 1 / 60, float(p))
     assert ev.p_lag == pytest.approx(chamber[89], rel=1e-9)
+
+
+def test_paired_difference_sees_a_small_gain_that_separate_intervals_miss():
+    """Two models on the same readings share each reading's difficulty: b errs like a plus 10 % more."""
+    rng = np.random.default_rng(16)
+    hard = np.repeat(rng.normal(0.0, 0.08, 30), 30)  # per-hold biases dominate both
+    a = hard + rng.normal(0.0, 0.01, hard.size)
+    b = 1.1 * a
+    d = FM.paired_difference(a, b, n_boot=500, seed=2)
+    assert d["rms_diff_n"] == pytest.approx(-0.1 / 1.1 * np.sqrt(np.mean(b ** 2)), rel=1e-9)
+    assert d["rms_word"] == "lower" and d["rms_diff_ci95_n"][1] < 0.0
+    sa, sb = FM.error_stats(a, n_boot=500, seed=2), FM.error_stats(b, n_boot=500, seed=2)
+    assert sa["rms_ci95_n"][1] > sb["rms_ci95_n"][0]  # separately, the intervals overlap
+    same = FM.paired_difference(a, a, n_boot=200, seed=2)
+    assert same["rms_word"] == "indistinguishable" == same["max_word"]
+    with pytest.raises(ValueError, match="same readings"):
+        FM.paired_difference(a, b[:-1])
