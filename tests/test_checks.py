@@ -2,7 +2,8 @@
 
 Layers: the library `softhand` never imports `softhand_services`; no service imports another;
 tests and tools import packages (softhand, softhand_services, installed ones) and helper modules
-of their own folder only, never each other, and nobody edits sys.path.
+of their own folder only, never each other (no exception: no test imports tools/), never a folder
+of the checkout by its name, and nobody edits sys.path.
 """
 
 from __future__ import annotations
@@ -18,12 +19,10 @@ REPO = Path(__file__).resolve().parents[1]
 LIB = REPO / "shared" / "softhand"
 SERVICES = REPO / "services"
 
-# known crossings, kept visible: three tests import tools/ modules (sim_loop, robustness_sweep, grasp_loop)
-# through sys.path. With the estimator core now in softhand.estimator, sim_loop needs only the sim-board's
-# physics and the library, so it could move into softhand_services.sim_board and drop these (not done yet)
+# no known crossings: the in-process loops tests and tools share are softhand_services.sim_board's
+# (closed_loop, grasp_loop, robustness), tools/ keeps their command lines
 ALLOWED_CROSSINGS: set[tuple[str, str]] = set()  # none: hardness reads the finger length from the sim-board's status
-TESTS_OF_TOOLS = {"tests/test_tools_sweep.py", "tests/test_grasp_loop.py",  # tools/sim_loop, grasp_loop: the same crossing
-                  "tests/supervisor/test_safe_grasp.py", "tests/package/test_hand_api.py"}
+FOLDERS = ("shared", "services", "tools", "tests", "deploy")  # the checkout's folders: never import names
 LIB_USES_SERVICE: set[tuple[str, str]] = set()  # none: `softhand doctor` and board-io share softhand.hardware
 
 
@@ -99,11 +98,17 @@ def test_tests_and_tools_import_packages_and_their_own_helpers_only():
                     continue
                 homes = local[head]
                 # pytest puts a test's own folder (and tests/ for packages in it) on sys.path; a tool's folder is
-                # sys.path[0] when it runs
-                if str(p.relative_to(REPO)) in TESTS_OF_TOOLS and homes == {REPO / "tools"}:
-                    continue
+                # sys.path[0] when it runs. No exception: a test never imports a tool (what both need is a package's)
                 if p.parent not in homes and not (top == "tests" and REPO / "tests" in homes):
                     bad.append(f"{p.relative_to(REPO)}: {m}")
+    assert not bad, bad
+
+
+def test_code_imports_packages_never_the_checkouts_folders():
+    """`services.supervisor...` or `tools.x` resolve only from a checkout's root (and bypass the layers'
+    package names): `softhand_services.supervisor...` is the name that works installed too."""
+    bad = [f"{p.relative_to(REPO)}: {m}" for root in (LIB, SERVICES, REPO / "tests", REPO / "tools")
+           for p in _py(root) for m, lvl in _imports(p) if lvl == 0 and m.split(".")[0] in FOLDERS]
     assert not bad, bad
 
 
@@ -118,7 +123,7 @@ def test_nobody_edits_sys_path():
     bad = []
     for root in (LIB, SERVICES, REPO / "tests", REPO / "tools"):
         for p in _py(root):
-            if p == Path(__file__) or str(p.relative_to(REPO)) in TESTS_OF_TOOLS:
+            if p == Path(__file__):
                 continue
             text = p.read_text()
             if "sys.path.insert" in text or "sys.path.append" in text:

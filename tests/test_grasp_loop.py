@@ -1,4 +1,4 @@
-"""The adaptive policy end to end on the simulator's physics, in one process (tools/grasp_loop.py).
+"""The adaptive policy end to end on the simulator's physics, in one process (sim_board.grasp_loop).
 
 The real estimator, the real controllers and the real plant on the simulated clock (no bus: the
 experiment over the bus is tests/supervisor/test_safe_grasp.py's extended test), so one grasp of each
@@ -7,14 +7,9 @@ kind costs about a second.
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-
-import grasp_loop as G  # noqa: E402
+from softhand_services.sim_board import grasp_loop as G
 
 pytestmark = [pytest.mark.timeout(120), pytest.mark.extended]  # ~5 s quiet, 13 s at load 18: not in the default budget
 

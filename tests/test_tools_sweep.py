@@ -1,17 +1,13 @@
-"""tools/sim_loop.py and tools/robustness_sweep.py: the in-process closed loop and the sweep's bookkeeping."""
+"""The in-process closed loop (softhand_services.sim_board.closed_loop) and the robustness sweep's bookkeeping
+(sim_board.robustness, whose command line is tools/robustness_sweep.py)."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-
-import robustness_sweep as R  # noqa: E402
-import sim_loop as S  # noqa: E402
-from softhand.config import GainProfile  # noqa: E402
+from softhand.config import GainProfile
+from softhand_services.sim_board import closed_loop as S
+from softhand_services.sim_board import robustness as R
 
 
 def test_grid_covers_every_corner_and_each_knob_alone():

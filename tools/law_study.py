@@ -3,7 +3,7 @@
     .venv/bin/python tools/law_study.py                 # every law, step response and contact switch
     .venv/bin/python tools/law_study.py --seeds 3 --json out.json
 
-Runs tools/sim_loop.py (the services' own code on the simulator's physics, in one
+Runs softhand_services.sim_board.closed_loop (the services' own code on the simulator's physics, in one
 process, faster than real time) for each contract.Law with the paper's gains, and
 first identifies the simulated plant open loop (no controller): duty-to-force gain at
 the can and the 10-90 % rise time of the force after a duty step, so that the ADR can
@@ -14,14 +14,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
-import sim_loop as S  # tools/sim_loop.py, beside this script (its folder is sys.path[0])
 from softhand.config import GainProfile
 from softhand.contract import LAWS, FingerCmd
+from softhand_services.sim_board import closed_loop as S
+
+
+def fmt(x, nd=2) -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
 
 
 def identify(seed: int = 1, profile: str = "realistic") -> dict:
@@ -91,7 +96,7 @@ def table(res: dict) -> str:
         if len(v) < len(vals):
             return "not settled" + (f" in {len(vals) - len(v)} of {len(vals)}" if v else "")
         lo, hi = min(v), max(v)
-        return S.fmt(lo, nd) if abs(hi - lo) < 10 ** -nd else f"{S.fmt(lo, nd)}-{S.fmt(hi, nd)}"
+        return fmt(lo, nd) if abs(hi - lo) < 10 ** -nd else f"{fmt(lo, nd)}-{fmt(hi, nd)}"
 
     for law, rows in res.items():
         st = [r["step"] for r in rows]

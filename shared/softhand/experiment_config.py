@@ -38,11 +38,21 @@ SAFE_GRASP_OBJECTS = ("plastic-cup", "paper-cup", "eggshell", "spray-can", "wool
 BASELINES = ("none", "matched", "fixed", "both")
 POLICIES = ("fixed", "adaptive", "both")  # safe-grasp: the set-points, the adaptive grasp (decision 0024), both
 ESTIMATION_DISTANCES_MM = (20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 55.0)  # finger 3: bend ~25-80 deg at contact
+CONTACT_SWITCH_DISTANCE_MM = (38.4, 39.7, 41.4)  # deploy/scenes/default.toml: rigid object touched at ~27 % duty
 RIGID_SLOPE_N_PER_DEG = 0.5  # hardness: rigid at or above this stiffness (docs/experiments.md)
 HARDNESS_RAMP_MAX_PCT = 70.0
 #: safe-grasp: the approach ramp starts at this duty, well short of contact with the cups (about 27 % in the
 #: sim's scene); it saves about 0.6 s per grasp, the contact itself is still made by the slow approach ramp
 PRESHAPE_PCT = 20.0
+
+
+def trial_seed(seed: int, obj: str, k: int) -> int:
+    """Common random numbers: cup k of an object is the same cup at every set-point and controller (safe-grasp,
+    over the bus or in one process: softhand_services.sim_board.grasp_loop)."""
+    import numpy as np  # the CLI reads this module at start-up: numpy only when a seed is drawn
+
+    oi = sum(ord(c) * (31 ** j) for j, c in enumerate(obj)) % (2**31)
+    return int(np.random.default_rng([seed, oi, k]).integers(1, 2**31 - 1))
 
 
 def _finger(text: str) -> int:

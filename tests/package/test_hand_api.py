@@ -83,16 +83,11 @@ def test_no_router_raises_a_clear_error(endpoint):
 def test_adaptive_grasp_through_the_client_api(stack_factory, endpoint, hand_id, tmp_path):
     """Hand.grasp(adaptive=True) on the real processes: ready to lift with every finger force-controlled at
     the policy's set-points (finger 3 at F, 1 and 2 at F / 2), bounded by the hand's limit; release stops it."""
-    import sys
-    from pathlib import Path
-
     from softhand import Hand
     from softhand.contract import SimScene
     from softhand.fitting import save_model
     from softhand.policy import AdaptiveGrasp, PolicyParams
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
-    import grasp_loop
+    from softhand_services.sim_board import grasp_loop
 
     lp = grasp_loop.GraspLoop(seed=3)  # internal-force models of the same plant, fitted in one process
     lp.calibrate(ramps=3)

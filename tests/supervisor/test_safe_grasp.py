@@ -111,13 +111,8 @@ def test_outcomes_follow_applied_force_not_target(shared_hand):
 def test_policy_both_runs_the_adaptive_grasp_on_the_same_cups(tmp_path, runtime_dir, hand_id):
     """--policy both over the real processes: a fixed set-point and the adaptive grasp on the same cups,
     metrics.adaptive with the issue's names, the comparison and its words in the report."""
-    import sys
-    from pathlib import Path
-
     from softhand.fitting import save_model
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
-    import grasp_loop
+    from softhand_services.sim_board import grasp_loop
 
     # the internal-force models from free-space ramps on the same realistic plant, fitted in one process:
     # the run then skips its quick calibration over the bus (on a loaded machine its ramps can lose frames)

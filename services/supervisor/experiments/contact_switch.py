@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from softhand import metrics as M
-from softhand.experiment_config import ContactSwitchConfig
+from softhand.experiment_config import CONTACT_SWITCH_DISTANCE_MM, ContactSwitchConfig
 
 from .. import plots
 from ..framework import Progress, Supervisor, profiles_to_run, say
@@ -45,7 +45,7 @@ from .step_response import (
 TARGET_N = 2.5
 HOLD_S = 10.0
 MIN_HOLD_S = 2.5
-DISTANCE_MM = [38.4, 39.7, 41.4]  # deploy/scenes/default.toml: rigid object touched at ~27 % duty
+DISTANCE_MM = list(CONTACT_SWITCH_DISTANCE_MM)  # the library's, which the in-process loop reads too
 NO_OVERSHOOT_N = 0.05  # smoothed force above the target by less than this counts as no overshoot
 PAPER = {"settling_time_s": "~0.8", "settling_up_s": "~0.8", "rms_error_n": "0.21", "overshoot_n": "0 (none)",
          "duty_range_pct": "45-55", "duty_band_pct": "~10"}

@@ -31,7 +31,7 @@ import time
 
 import numpy as np
 
-from softhand.experiment_config import SafeGraspConfig
+from softhand.experiment_config import SafeGraspConfig, trial_seed
 
 from .. import adaptive_tables as AT
 from .. import tables as T
@@ -75,12 +75,6 @@ def options(args: SafeGraspConfig, cfg=None) -> dict:
         ki = g.ki if ki is None else ki
     o["kp"], o["ki"] = kp, ki
     return o
-
-
-def trial_seed(seed: int, obj: str, k: int) -> int:
-    """Common random numbers: cup k of an object is the same cup at every set-point and controller."""
-    oi = sum(ord(c) * (31 ** j) for j, c in enumerate(obj)) % (2**31)
-    return int(np.random.default_rng([seed, oi, k]).integers(1, 2**31 - 1))
 
 
 # ------------------------------------------------------------------ hand steps

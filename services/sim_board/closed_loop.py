@@ -1,22 +1,22 @@
-"""The whole control chain in one process, faster than real time, on the simulator's physics.
+"""Finger 3's whole control chain in one process, faster than real time, on the simulator's physics.
 
-    sim physics (services/sim_board/physics.Hand, the scene file) -> sensor ADC at
+    sim physics (physics.Hand, the scene file) -> sensor ADC at
     rates.sensor_hz -> the estimator (softhand.estimator.Estimator, with a
     model fitted here by the project's own BIC fit from free-space ramps) -> the
     finger's FingerLogic (softhand.control) -> a valve dead time -> Hand.set_duty.
 
 No bus, no pty: it is what the processes compute, stepped on the simulated clock, so
-a sweep of hundreds of runs takes minutes. It is a tool for analysis (the law choice,
-docs/decisions/0017, and tools/robustness_sweep.py), not the measurement the
-experiments report; those run the real processes. The dead time here is added on top
-of whatever the scene's valve model has (0 by default).
+a sweep of hundreds of runs takes minutes. It is for analysis (the law choice,
+docs/decisions/0017: tools/law_study.py, and tools/robustness_sweep.py) and for tests of
+the loop itself, not the measurement the experiments report; those run the real processes.
+It lives beside the physics it steps (and imports nothing of the other services: the
+experiments' placements come from softhand.experiment_config). The dead time here is
+added on top of whatever the scene's valve model has (0 by default).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
@@ -26,11 +26,11 @@ from softhand.config import GainProfile, load_hand
 from softhand.contract import FingerCmd, SensorFrame
 from softhand.control import FingerLogic
 from softhand.estimator import Estimator
+from softhand.experiment_config import CONTACT_SWITCH_DISTANCE_MM
 from softhand.fitting import fit_internal_force
-from softhand_services.sim_board.physics import Hand
-from softhand_services.sim_board.scene import load_scene
 
-REPO = Path(__file__).resolve().parents[1]
+from .physics import Hand
+from .scene import load_scene
 
 FINGER = 3
 
@@ -287,8 +287,7 @@ def step_scenario(plant: Plant, gains: GainProfile, hold_s: float = 4.0, seed: i
 def switch_scenario(plant: Plant, gains: GainProfile, hold_s: float = 4.0, seed: int = 1,
                     distance_mm=None, calibration_ramps: int = 4, profile: str = "realistic") -> dict:
     """The contact-switch experiment: approach from 0 % until contact, then PI to 2.5 N."""
-    from services.supervisor.experiments.contact_switch import DISTANCE_MM
-    distance_mm = DISTANCE_MM if distance_mm is None else distance_mm
+    distance_mm = CONTACT_SWITCH_DISTANCE_MM if distance_mm is None else distance_mm
     lp = Loop(plant, gains, seed, profile=profile)
     lp.calibrate(calibration_ramps)
     lp.hand.place("spray-can", distance_mm=list(distance_mm), trial_seed=seed)
@@ -321,6 +320,3 @@ def switch_scenario(plant: Plant, gains: GainProfile, hold_s: float = 4.0, seed:
                                                                       float(np.percentile(dd, 95))],
             "_trace": a}
 
-
-def fmt(x, nd=2) -> str:
-    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
