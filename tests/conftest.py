@@ -73,6 +73,40 @@ def stack_factory(endpoint, hand_id, runtime_dir, tmp_path):
         st.stop()
 
 
+@pytest.fixture(scope="session")
+def sim_models(tmp_path_factory):
+    """Install internal-force models of the simulated hand into a calibration dir: `sim_models(dst, profile)`.
+
+    Fitted once per run and profile in one process (softhand_services.sim_board.grasp_loop: free-space ramps
+    of all three fingers on the same physics, the project's BIC fit), so an experiment on the sim finds its
+    models and skips the quick calibration over the bus (about 8 s a run on 2 cores). The quick calibration
+    itself stays covered: `softhand calibrate` (test_calibration), estimation-accuracy and the firmware run
+    still calibrate over the bus.
+    """
+    import shutil
+
+    made: dict[str, Path] = {}
+
+    def install(dst: Path, profile: str = "realistic", fingers=(1, 2, 3)) -> Path:
+        if profile not in made:
+            from softhand.fitting import save_model
+            from softhand_services.sim_board.grasp_loop import GraspLoop
+
+            d = tmp_path_factory.mktemp(f"sim-models-{profile}")
+            lp = GraspLoop(seed=1, profile=profile)
+            lp.calibrate(ramps=3)
+            for i in (1, 2, 3):
+                save_model(lp.est.model(i), d / f"finger{i}.json")
+            made[profile] = d
+        dst = Path(dst)
+        dst.mkdir(parents=True, exist_ok=True)
+        for i in fingers:
+            shutil.copy(made[profile] / f"finger{i}.json", dst / f"finger{i}.json")
+        return dst
+
+    return install
+
+
 @pytest.fixture
 def session(endpoint):
     """A plain client session on the test's bus (the router must be started by the test)."""

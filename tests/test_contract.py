@@ -9,6 +9,7 @@ from pathlib import Path
 import msgpack
 import pytest
 
+from softhand import busdoc
 from softhand import contract as c
 from softhand.contract import ContractError, Keys
 
@@ -271,31 +272,8 @@ def test_bad_finger_numbers(i):
 
 
 # ------------------------------------------------------------------ docs/bus.md stays in step
-
-TYPES = {"int": "int", "float": "float", "bool": "bool", "str": "str", "ints": "array of int",
-         "floats": "array of float", "map": "map str→scalar"}
-
-
-def _num(x) -> str:
-    if isinstance(x, int):
-        for e in (63, 32, 31):
-            if x == 2**e - 1:
-                return f"2^{e}-1"
-            if x == 2**e:
-                return f"2^{e}"
-        return str(x)
-    return f"{x:g}"
-
-
-def _range(s: c.F) -> str:
-    parts = []
-    if s.choices:
-        parts.append("one of " + ", ".join(f"`{x}`" for x in s.choices))
-    if s.lo is not None or s.hi is not None:
-        parts.append(f"{_num(s.lo) if s.lo is not None else ''}..{_num(s.hi) if s.hi is not None else ''}")
-    if s.length is not None:
-        parts.append(f"length {s.length}")
-    return "; ".join(parts) or "—"
+# (the doc's vocabulary, its type names and range wording, is softhand.busdoc's; tests/test_topics.py checks the
+# whole section is what busdoc renders, these parse the tables back against the contract)
 
 
 def _doc_sections() -> dict[str, str]:
@@ -319,8 +297,9 @@ def test_bus_doc_lists_every_field(cls):
     for name, spec in cls.SPEC.items():
         assert name in rows, f"docs/bus.md {cls.__name__}: field `{name}` missing"
         typ, _unit, rng, opt = rows[name][:4]
-        assert typ == TYPES[spec.kind], f"{cls.__name__}.{name}: doc says {typ!r}, contract {TYPES[spec.kind]!r}"
-        assert rng == _range(spec), f"{cls.__name__}.{name}: doc range {rng!r}, contract {_range(spec)!r}"
+        want = busdoc.TYPES[spec.kind]
+        assert typ == want, f"{cls.__name__}.{name}: doc says {typ!r}, contract {want!r}"
+        assert rng == busdoc.range_text(spec), f"{cls.__name__}.{name}: doc range {rng!r}, contract {busdoc.range_text(spec)!r}"
         assert opt == ("yes" if spec.optional else "no"), f"{cls.__name__}.{name}: optional column {opt!r}"
     extra = set(rows) - set(cls.SPEC) - {"v"}
     assert not extra, f"docs/bus.md {cls.__name__} documents fields the contract does not have: {extra}"

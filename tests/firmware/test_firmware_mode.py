@@ -89,11 +89,12 @@ def _sensor_window(session, keys, seconds: float):
 @pytest.mark.firmware
 @pytest.mark.skipif(_missing is not None, reason=_missing or "")
 @pytest.mark.timeout(300)
-def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id, session, tmp_path):
+def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id, session, tmp_path, sim_models):
     from softhand_services.supervisor.experiments import all as all_exp
 
-    cal = tmp_path / "cal"
-    cal.mkdir()
+    # fingers 1 and 2: models of the same plant (fcb-sim.toml has sim.toml's sensors), so the safe grasp below
+    # skips a quick calibration; finger 3 is calibrated over the firmware by the contact switch
+    cal = sim_models(tmp_path / "cal", fingers=(1, 2))
     st = stack_factory(hand_file=str(FCB_SIM), board="firmware", restart=False, calibration_dir=cal, timeout_s=40.0)
     keys = C.Keys(hand_id)
     s = session()
@@ -127,7 +128,7 @@ def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id,
     # (the experiment repeats a repetition the controllers vented on a stall; a machine loaded far past its
     # 2 cores can exhaust those retries: one more whole run then, which must succeed)
     for attempt in range(2):
-        a = all_exp.experiment_args(base, "contact-switch", tmp_path / f"cs{attempt}", reps=1, duration_scale=0.3,
+        a = all_exp.experiment_args(base, "contact-switch", tmp_path / f"cs{attempt}", reps=1, duration_scale=0.1,
                                     gains="sim")
         r = all_exp.run_one("contact-switch", a)
         if r["rc"] == 0 or "ControllerVented" not in str(r.get("error")):

@@ -22,8 +22,9 @@ def test_deflection_matches_sim_geometry():
 
 
 @pytest.fixture(scope="module")
-def hand(tmp_path_factory):
+def hand(tmp_path_factory, sim_models):
     root = tmp_path_factory.mktemp("hd")
+    sim_models(root / "cal", profile="ideal")  # models of the same plant: no quick calibration over the bus
     os.environ.setdefault("SOFTHAND_RUNTIME_DIR", str(root / "run"))
     # the exact first model: its contact-duty band (36-60 %) was derived on it. On the realistic plant the
     # woolly hat's first touch stays below the FSR's actuation (0.2 N over the strip, half the load on it)
@@ -42,19 +43,27 @@ def _run(root, base, extra, seed, **kw):
     return json.loads((out / "results.json").read_text())["metrics"], out
 
 
-@pytest.mark.timeout(170)
+def _check_right(m, out):
+    objs = m["objects"]
+    assert objs["spray-can"]["class"] == "rigid", objs
+    assert objs["woolly-hat"]["class"] == "soft", objs
+    assert m["correct"] is True
+    for v in objs.values():  # placed to be touched at about 40 % duty
+        # commanded duty when contact was detected: 40 % plus the ramp rate times the pneumatic lag
+        assert v["contact_duty_pct"] is not None and 36 <= v["contact_duty_pct"] <= 60, v
+    assert (out / "hardness.png").exists() and (out / "report.md").exists()
+
+
+@pytest.mark.timeout(120)
 def test_hardness_right_on_the_sim(hand):
-    root, base, extra = hand
-    for seed in (1, 2):
-        m, out = _run(root, base, extra, seed)
-        objs = m["objects"]
-        assert objs["spray-can"]["class"] == "rigid", objs
-        assert objs["woolly-hat"]["class"] == "soft", objs
-        assert m["correct"] is True
-        for v in objs.values():  # placed to be touched at about 40 % duty
-            # commanded duty when contact was detected: 40 % plus the ramp rate times the pneumatic lag
-            assert v["contact_duty_pct"] is not None and 36 <= v["contact_duty_pct"] <= 60, v
-        assert (out / "hardness.png").exists() and (out / "report.md").exists()
+    _check_right(*_run(*hand, 1))
+
+
+@pytest.mark.extended
+@pytest.mark.timeout(120)
+def test_hardness_right_on_another_seed(hand):
+    """The same on a second seed (other object draws and noise): CI's second step; ten seeds are -m slow."""
+    _check_right(*_run(*hand, 2))
 
 
 @pytest.mark.slow

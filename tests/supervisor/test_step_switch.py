@@ -55,11 +55,12 @@ def _check_profile(pm, settle_max, rms_max):
 
 
 @pytest.mark.timeout(90)
-def test_step_response_short_run(tmp_path):
-    out = tmp_path / "step"
+def test_step_response_short_run(tmp_path, sim_models):
     """Both gain profiles at once (--parallel-profiles): the hand's on finger 3, the paper's on finger 2."""
+    out = tmp_path / "step"
+    cal = sim_models(tmp_path / "cal")  # models of the same plant: no quick calibration over the bus
     p = _run(["experiment", "step-response", "--sim", "--reps", "1", "--duration-scale", "0.02",
-              "--parallel-profiles", "--out", str(out), "--calibration-dir", str(tmp_path / "cal"), "--seed", "2"], 85)
+              "--parallel-profiles", "--out", str(out), "--calibration-dir", str(cal), "--seed", "2"], 85)
     assert p.returncode == 0, p.stdout[-4000:] + p.stderr[-4000:]
     doc = json.loads((out / "results.json").read_text())
     m = doc["metrics"]
@@ -86,10 +87,11 @@ def test_step_response_short_run(tmp_path):
 
 
 @pytest.mark.timeout(90)
-def test_contact_switch_short_run_both_profiles(tmp_path):
+def test_contact_switch_short_run_both_profiles(tmp_path, sim_models):
     out = tmp_path / "cs"
+    cal = sim_models(tmp_path / "cal")
     p = _run(["experiment", "contact-switch", "--sim", "--reps", "1", "--duration-scale", "0.1",
-              "--out", str(out), "--calibration-dir", str(tmp_path / "cal"), "--seed", "3"], 85)
+              "--out", str(out), "--calibration-dir", str(cal), "--seed", "3"], 85)
     assert p.returncode == 0, p.stdout[-4000:] + p.stderr[-4000:]
     m = json.loads((out / "results.json").read_text())["metrics"]
     assert set(m["profiles"]) == {"sim", "paper"} and m["profile"] == "sim"
@@ -109,8 +111,8 @@ def test_contact_switch_short_run_both_profiles(tmp_path):
 
 @pytest.mark.timeout(90)
 def test_ctrl_c_mid_experiment_vents_and_writes_partial_results(stack_factory, endpoint, hand_id, session,
-                                                                 tmp_path):
-    cal = tmp_path / "calibration"
+                                                                 tmp_path, sim_models):
+    cal = sim_models(tmp_path / "calibration")  # straight to the steps: force control within seconds
     stack_factory(calibration_dir=cal)
     s = session()
     latest = {}
