@@ -77,31 +77,38 @@ def stack_factory(endpoint, hand_id, runtime_dir, tmp_path):
 def sim_models(tmp_path_factory):
     """Install internal-force models of the simulated hand into a calibration dir: `sim_models(dst, profile)`.
 
-    Fitted once per run and profile in one process (softhand_services.sim_board.grasp_loop: free-space ramps
-    of all three fingers on the same physics, the project's BIC fit), so an experiment on the sim finds its
-    models and skips the quick calibration over the bus (about 8 s a run on 2 cores). The quick calibration
-    itself stays covered: `softhand calibrate` (test_calibration), estimation-accuracy and the firmware run
-    still calibrate over the bus.
+    What a quick calibration installs (every family's candidate, the one chosen on held-out error, the same
+    quality gates: supervisor.experiments.calibration), fitted once per run and profile on free-space ramps
+    and returns in one process (softhand_services.sim_board.grasp_loop, the same physics). An experiment on
+    the sim then finds its models and skips the quick calibration over the bus (about 8 s a run on 2 cores).
+    Calibration over the bus stays covered: `softhand calibrate --sim` (test_calibration), estimation-accuracy
+    and the firmware run.
     """
     import shutil
 
     made: dict[str, Path] = {}
 
-    def install(dst: Path, profile: str = "realistic", fingers=(1, 2, 3)) -> Path:
+    def install(dst, profile: str = "realistic", fingers=(1, 2, 3)) -> Path:
         if profile not in made:
-            from softhand.fitting import save_model
+            from softhand.config import load_hand
             from softhand_services.sim_board.grasp_loop import GraspLoop
+            from softhand_services.supervisor.experiments.calibration import fit_all, fit_candidates, write_models
 
             d = tmp_path_factory.mktemp(f"sim-models-{profile}")
-            lp = GraspLoop(seed=1, profile=profile)
-            lp.calibrate(ramps=3)
-            for i in (1, 2, 3):
-                save_model(lp.est.model(i), d / f"finger{i}.json")
+            cfg = load_hand()
+            cfg.estimator.calibration_dir = str(d)
+            lp = GraspLoop(seed=1, profile=profile, hand_cfg=cfg)
+            lp.calibrate(ramps=3, unloading=True)  # the whole cycle, as a quick calibration captures it
+            data = lp.calibration_data
+            write_models(cfg, fit_all(data, cfg.estimator.max_degree),
+                         f"tests: {len(data[3][0])} free-space readings in one process", fit_candidates(cfg, data))
             made[profile] = d
-        dst = Path(dst)
-        dst.mkdir(parents=True, exist_ok=True)
+        src, dst = made[profile], Path(dst)
+        (dst / "candidates").mkdir(parents=True, exist_ok=True)
         for i in fingers:
-            shutil.copy(made[profile] / f"finger{i}.json", dst / f"finger{i}.json")
+            shutil.copy(src / f"finger{i}.json", dst / f"finger{i}.json")
+            for c in src.glob(f"candidates/finger{i}.*.json"):
+                shutil.copy(c, dst / "candidates" / c.name)
         return dst
 
     return install

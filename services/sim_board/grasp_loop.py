@@ -45,6 +45,7 @@ class GraspLoop:
         self.seq = 0
         self.next_sensor = self.period
         self.residual = {}
+        self.calibration_data: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # {finger: (bend_deg, force_measured_n)}
 
     # ---------------------------------------------------------------- plumbing
     def _frame(self) -> SensorFrame:
@@ -87,12 +88,21 @@ class GraspLoop:
                 for i, s in self.states.items()}
 
     # ---------------------------------------------------------------- calibration
-    def calibrate(self, ramps: int = 4, kpa: float = 60.0) -> None:
-        """Free-space ramps of every finger (as `softhand calibrate`), the BIC fit, models into the estimator."""
+    def calibrate(self, ramps: int = 4, kpa: float = 60.0, unloading: bool = False) -> None:
+        """Free-space ramps of every finger (as `softhand calibrate`), the BIC fit, models into the estimator.
+
+        unloading: keep the readings of each return to rest too (as `softhand calibrate` captures the whole
+        cycle, which the hysteresis families need); the fit here uses the loading ramps by default."""
         h = self.hand
         h.place("none")
         self.run(0.2)  # fresh states: the controllers accept commands
-        data = {i: ([], []) for i in FINGERS}
+        data: dict[int, tuple[list[float], list[float]]] = {i: ([], []) for i in FINGERS}
+
+        def record() -> None:
+            for i, st in self.states.items():
+                data[i][0].append(st.bend_deg)
+                data[i][1].append(st.force_measured_n)
+
         for _ in range(ramps):
             for i in FINGERS:
                 self.command(i, "duty", duty_pct=0.0)
@@ -103,16 +113,20 @@ class GraspLoop:
                     if h.fingers[i - 1].p < kpa:
                         self.command(i, "duty", duty_pct=min(d, 85.0))
                 self.run(0.02)
-                for i, st in self.states.items():
-                    data[i][0].append(st.bend_deg)
-                    data[i][1].append(st.force_measured_n)
+                record()
                 if all(f.p >= kpa for f in h.fingers):
                     break
             for i in FINGERS:
                 self.command(i, "idle")
-            self.run(1.5)
-        for i in FINGERS:
-            fit = fit_internal_force(np.array(data[i][0]), np.array(data[i][1]), self.cfg.estimator.max_degree)
+            if unloading:
+                for _ in range(75):  # the same 1.5 s rest, read every 20 ms
+                    self.run(0.02)
+                    record()
+            else:
+                self.run(1.5)
+        self.calibration_data = {i: (np.array(data[i][0]), np.array(data[i][1])) for i in FINGERS}
+        for i, (bend, force) in self.calibration_data.items():
+            fit = fit_internal_force(bend, force, self.cfg.estimator.max_degree)
             self.est.set_model(i, fit.to_model(i, "grasp_loop"))
             self.residual[i] = float(fit.residual_std_n)
 

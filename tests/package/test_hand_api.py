@@ -80,20 +80,14 @@ def test_no_router_raises_a_clear_error(endpoint):
 
 @pytest.mark.extended
 @pytest.mark.timeout(120)
-def test_adaptive_grasp_through_the_client_api(stack_factory, endpoint, hand_id, tmp_path):
+def test_adaptive_grasp_through_the_client_api(stack_factory, endpoint, hand_id, tmp_path, sim_models):
     """Hand.grasp(adaptive=True) on the real processes: ready to lift with every finger force-controlled at
     the policy's set-points (finger 3 at F, 1 and 2 at F / 2), bounded by the hand's limit; release stops it."""
     from softhand import Hand
     from softhand.contract import SimScene
-    from softhand.fitting import save_model
     from softhand.policy import AdaptiveGrasp, PolicyParams
-    from softhand_services.sim_board import grasp_loop
 
-    lp = grasp_loop.GraspLoop(seed=3)  # internal-force models of the same plant, fitted in one process
-    lp.calibrate(ramps=3)
-    cal = tmp_path / "adaptive-cal"
-    for i in (1, 2, 3):
-        save_model(lp.est.model(i), cal / f"finger{i}.json")
+    cal = sim_models(tmp_path / "adaptive-cal")  # internal-force models of the same plant, fitted in one process
     stack_factory(calibration_dir=cal)
 
     with Hand(endpoint, hand_id) as hand:

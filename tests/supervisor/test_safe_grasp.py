@@ -111,20 +111,13 @@ def test_outcomes_follow_applied_force_not_target(shared_hand):
 
 @pytest.mark.extended
 @pytest.mark.timeout(200)
-def test_policy_both_runs_the_adaptive_grasp_on_the_same_cups(tmp_path, runtime_dir, hand_id):
+def test_policy_both_runs_the_adaptive_grasp_on_the_same_cups(tmp_path, runtime_dir, hand_id, sim_models):
     """--policy both over the real processes: a fixed set-point and the adaptive grasp on the same cups,
     metrics.adaptive with the issue's names, the comparison and its words in the report."""
-    from softhand.fitting import save_model
-    from softhand_services.sim_board import grasp_loop
-
     # the internal-force models from free-space ramps on the same realistic plant, fitted in one process:
     # the run then skips its quick calibration over the bus (on a loaded machine its ramps can lose frames)
-    lp = grasp_loop.GraspLoop(seed=3)
-    lp.calibrate(ramps=3)
-    for i in (1, 2, 3):
-        save_model(lp.est.model(i), tmp_path / "cal" / f"finger{i}.json")
     out = tmp_path / "sg"
-    base = base_args(hand_id, tmp_path / "cal", sim=True)
+    base = base_args(hand_id, sim_models(tmp_path / "cal"), sim=True)
     a = all_exp.experiment_args(base, "safe-grasp", out, objects="paper-cup", forces="1", trials=2,
                                 duration_scale=0.3, baseline="none", policy="both")
     r = all_exp.run_one("safe-grasp", a)
