@@ -81,18 +81,19 @@ def run_experiment(cfg: ExperimentConfig, name: str, fn: Callable, needs: Iterab
             results.metrics.setdefault("hand", {"id": sup.hand_id, "sim": sup.is_sim, "endpoint": sup.endpoint})
             need = list(needs) if needs is not None else list(HAND_SERVICES) + (["sim-board"] if sup.sim_requested else [])
             sup.require(need)
+            if record:
+                if RecorderProcess.available():
+                    rec = RecorderProcess(sup, results.recording_path)
+                    rec.spawn()  # it comes up (a second or two) while the hand reports what it runs
+                else:
+                    say(f"[{name}] warning: services/recorder/main.py does not exist yet; no recording.rrd")
             try:
                 results.hand_ran = sup.hand_ran()
             except Exception as e:  # informative only: never fail a run on it
                 results.hand_ran = {"error": f"{type(e).__name__}: {e}"}
-            if record:
-                if RecorderProcess.available():
-                    rec = RecorderProcess(sup, results.recording_path)
-                    if not rec.start():
-                        say(f"[{name}] warning: the recorder did not come up; the run is not recorded "
-                            f"(see {results.out / 'recorder.log'})")
-                else:
-                    say(f"[{name}] warning: services/recorder/main.py does not exist yet; no recording.rrd")
+            if rec is not None and not rec.wait_ready():
+                say(f"[{name}] warning: the recorder did not come up; the run is not recorded "
+                    f"(see {results.out / 'recorder.log'})")
             if sup.is_sim:
                 results.metrics["sim_profile"] = sup.sim_profile()
             fn(sup, results, cfg)

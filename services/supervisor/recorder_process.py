@@ -30,7 +30,9 @@ class RecorderProcess:
         except ModuleNotFoundError:
             return False
 
-    def start(self, timeout_s: float = 15.0) -> bool:
+    def spawn(self) -> None:
+        """Start the process; it takes a second or two to come up (imports, the bus), so a caller may do
+        other set-up before wait_ready()."""
         a = self.sup.args
         argv = [sys.executable, "-m", "softhand", "--log", "WARNING", "run", "recorder", "--record", str(self.path),
                 "--endpoint", self.sup.endpoint, "--hand-id", self.sup.hand_id]
@@ -47,7 +49,9 @@ class RecorderProcess:
         self._log = open(log, "a")
         self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      start_new_session=True)
-        # wait until its token is up so the run is recorded from the start
+
+    def wait_ready(self, timeout_s: float = 15.0) -> bool:
+        """Until its token is up, so that the run is recorded from the start (False: it exited or never came up)."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
