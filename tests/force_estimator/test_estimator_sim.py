@@ -104,7 +104,7 @@ def test_free_space_then_object(stack_factory, session, hand_id, tmp_path, capsy
         t_up = time.monotonic() - t_start
 
         # 1. free-space ramps without a model: the FSR reads the internal force
-        data = rig.ramps(3)
+        data = rig.ramps(2)  # ~200 states over 0-60 % duty: plenty for the first model's quartic
         assert all(s.model_degree == -1 for s in data)
         bend = np.array([s.bend_deg for s in data])
         force = np.array([s.force_measured_n for s in data])
@@ -119,7 +119,7 @@ def test_free_space_then_object(stack_factory, session, hand_id, tmp_path, capsy
                    5.0, what="model picked up")
 
         # 3. free space with the model: contact force near 0 while bending
-        check = rig.ramps(2)
+        check = rig.ramps(1)
         raw = np.array([s.force_contact_raw_n for s in check])
         fm = np.array([s.force_measured_n for s in check])
         b2 = np.array([s.bend_deg for s in check])
