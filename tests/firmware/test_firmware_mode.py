@@ -89,12 +89,11 @@ def _sensor_window(session, keys, seconds: float):
 @pytest.mark.firmware
 @pytest.mark.skipif(_missing is not None, reason=_missing or "")
 @pytest.mark.timeout(300)
-def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id, session, tmp_path, sim_models):
+def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id, session, tmp_path):
     from softhand_services.supervisor.experiments import all as all_exp
 
-    # fingers 1 and 2: models of the same plant (fcb-sim.toml has sim.toml's sensors), so the safe grasp below
-    # skips a quick calibration; finger 3 is calibrated over the firmware by the contact switch
-    cal = sim_models(tmp_path / "cal", fingers=(1, 2))
+    cal = tmp_path / "cal"
+    cal.mkdir()
     st = stack_factory(hand_file=str(FCB_SIM), board="firmware", restart=False, calibration_dir=cal, timeout_s=40.0)
     keys = C.Keys(hand_id)
     s = session()

@@ -49,13 +49,14 @@ def test_options_defaults_are_the_papers():
 
 
 @pytest.mark.timeout(150)
-def test_short_sim_run(tmp_path, runtime_dir, hand_id, sim_models):
+def test_short_sim_run(tmp_path, runtime_dir, hand_id):
     """--sim, 1 object, 2 forces, 1 trial each, small duration scale: every metric and file is there.
 
-    The tables' counting over several trials is test_tables' (and the extended runs'); models of the same plant
-    are installed first, so the run skips its quick calibration over the bus."""
+    The tables' counting over several trials is test_tables' (and the extended runs'). The run calibrates over
+    the bus first: with the models fitted in one process (conftest sim_models, ramps slower than the quick
+    calibration's) the 1 N grasp of this cup never reached its target"""
     out = tmp_path / "sg"
-    base = base_args(hand_id, sim_models(tmp_path / "cal"), sim=True)
+    base = base_args(hand_id, tmp_path / "cal", sim=True)
     a = all_exp.experiment_args(base, "safe-grasp", out, objects="plastic-cup", forces="2,1", trials=1,
                                 duration_scale=0.3, baseline="both", baseline_trials=1)
     r = all_exp.run_one("safe-grasp", a)
