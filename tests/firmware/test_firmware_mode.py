@@ -127,7 +127,7 @@ def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id,
     # (the experiment repeats a repetition the controllers vented on a stall; a machine loaded far past its
     # 2 cores can exhaust those retries: one more whole run then, which must succeed)
     for attempt in range(2):
-        a = all_exp.experiment_args(base, "contact-switch", tmp_path / f"cs{attempt}", reps=1, duration_scale=0.1,
+        a = all_exp.experiment_args(base, "contact-switch", tmp_path / f"cs{attempt}", reps=1, duration_scale=0.3,
                                     gains="sim")
         r = all_exp.run_one("contact-switch", a)
         if r["rc"] == 0 or "ControllerVented" not in str(r.get("error")):
