@@ -9,6 +9,7 @@ of the checkout by its name, and nobody edits sys.path.
 from __future__ import annotations
 
 import ast
+import functools
 import subprocess
 import sys
 from pathlib import Path
@@ -30,8 +31,9 @@ def _py(root: Path) -> list[Path]:
     return sorted(p for p in root.rglob("*.py") if ".venv" not in p.parts)
 
 
+@functools.cache
 def _imports(path: Path) -> list[tuple[str, int]]:
-    """(absolute module name, level) of every import in the file (level > 0: relative)."""
+    """(absolute module name, level) of every import in the file (level > 0: relative); parsed once a run."""
     out = []
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
