@@ -77,33 +77,46 @@ def stack_factory(endpoint, hand_id, runtime_dir, tmp_path):
 def sim_models(tmp_path_factory):
     """Install internal-force models of the simulated hand into a calibration dir: `sim_models(dst, profile)`.
 
-    What a quick calibration installs (every family's candidate, the one chosen on held-out error, the same
-    quality gates: supervisor.experiments.calibration), fitted once per run and profile on free-space ramps
-    and returns in one process (softhand_services.sim_board.grasp_loop, the same physics). An experiment on
-    the sim then finds its models and skips the quick calibration over the bus (about 8 s a run on 2 cores).
-    Calibration over the bus stays covered: `softhand calibrate --sim` (test_calibration), estimation-accuracy
-    and the firmware run.
+    Fitted once per run in one process on the same physics (softhand_services.sim_board.grasp_loop), so an
+    experiment on the sim finds its models and skips the quick calibration over the bus (about 8 s a run on 2
+    cores, and on a loaded machine its ramps can lose frames). kind "quick": what a quick calibration installs
+    (every family's candidate on free-space ramps and returns, the one chosen on held-out error, the same
+    quality gates: supervisor.experiments.calibration). kind "paper": the paper's polynomial on the loading
+    ramps (what the adaptive-grasp tests were tuned with). The models are not the bus calibration's: the
+    ramps here are slower (the safe-grasp short run missed its 1 N target with them, so it calibrates over the
+    bus); calibration over the bus stays covered by test_calibration, estimation-accuracy, safe-grasp and the
+    firmware run.
     """
     import shutil
 
-    made: dict[str, Path] = {}
+    made: dict[tuple[str, str], Path] = {}
 
-    def install(dst, profile: str = "realistic", fingers=(1, 2, 3)) -> Path:
-        if profile not in made:
-            from softhand.config import load_hand
-            from softhand_services.sim_board.grasp_loop import GraspLoop
-            from softhand_services.supervisor.experiments.calibration import fit_all, fit_candidates, write_models
+    def fit(profile: str, kind: str) -> Path:
+        from softhand.config import load_hand
+        from softhand.fitting import save_model
+        from softhand_services.sim_board.grasp_loop import GraspLoop
+        from softhand_services.supervisor.experiments.calibration import fit_all, fit_candidates, write_models
 
-            d = tmp_path_factory.mktemp(f"sim-models-{profile}")
-            cfg = load_hand()
-            cfg.estimator.calibration_dir = str(d)
-            lp = GraspLoop(seed=1, profile=profile, hand_cfg=cfg)
-            lp.calibrate(ramps=3, unloading=True)  # the whole cycle, as a quick calibration captures it
-            data = lp.calibration_data
-            write_models(cfg, fit_all(data, cfg.estimator.max_degree),
-                         f"tests: {len(data[3][0])} free-space readings in one process", fit_candidates(cfg, data))
-            made[profile] = d
-        src, dst = made[profile], Path(dst)
+        d = tmp_path_factory.mktemp(f"sim-models-{profile}-{kind}")
+        cfg = load_hand()
+        cfg.estimator.calibration_dir = str(d)
+        if kind == "paper":
+            lp = GraspLoop(seed=3, profile=profile, hand_cfg=cfg)
+            lp.calibrate(ramps=3)
+            for i in (1, 2, 3):
+                save_model(lp.est.model(i), d / f"finger{i}.json")
+            return d
+        lp = GraspLoop(seed=1, profile=profile, hand_cfg=cfg)
+        lp.calibrate(ramps=3, unloading=True)  # the whole cycle, as a quick calibration captures it
+        data = lp.calibration_data
+        write_models(cfg, fit_all(data, cfg.estimator.max_degree),
+                     f"tests: {len(data[3][0])} free-space readings in one process", fit_candidates(cfg, data))
+        return d
+
+    def install(dst, profile: str = "realistic", fingers=(1, 2, 3), kind: str = "quick") -> Path:
+        if (profile, kind) not in made:
+            made[(profile, kind)] = fit(profile, kind)
+        src, dst = made[(profile, kind)], Path(dst)
         (dst / "candidates").mkdir(parents=True, exist_ok=True)
         for i in fingers:
             shutil.copy(src / f"finger{i}.json", dst / f"finger{i}.json")

@@ -87,7 +87,7 @@ def test_adaptive_grasp_through_the_client_api(stack_factory, endpoint, hand_id,
     from softhand.contract import SimScene
     from softhand.policy import AdaptiveGrasp, PolicyParams
 
-    cal = sim_models(tmp_path / "adaptive-cal")  # internal-force models of the same plant, fitted in one process
+    cal = sim_models(tmp_path / "adaptive-cal", kind="paper")  # internal-force models of the same plant, fitted in one process
     stack_factory(calibration_dir=cal)
 
     with Hand(endpoint, hand_id) as hand:

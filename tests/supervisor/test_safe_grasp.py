@@ -50,14 +50,10 @@ def test_options_defaults_are_the_papers():
 
 @pytest.mark.timeout(150)
 def test_short_sim_run(tmp_path, runtime_dir, hand_id):
-    """--sim, 1 object, 2 forces, 1 trial each, small duration scale: every metric and file is there.
-
-    The tables' counting over several trials is test_tables' (and the extended runs'). The run calibrates over
-    the bus first: with the models fitted in one process (conftest sim_models, ramps slower than the quick
-    calibration's) the 1 N grasp of this cup never reached its target"""
+    """--sim, 1 object, 2 forces, 2 trials, small duration scale: every metric and file is there."""
     out = tmp_path / "sg"
     base = base_args(hand_id, tmp_path / "cal", sim=True)
-    a = all_exp.experiment_args(base, "safe-grasp", out, objects="plastic-cup", forces="2,1", trials=1,
+    a = all_exp.experiment_args(base, "safe-grasp", out, objects="plastic-cup", forces="2,1", trials=2,
                                 duration_scale=0.3, baseline="both", baseline_trials=1)
     r = all_exp.run_one("safe-grasp", a)
     assert r["rc"] == 0, r.get("error")
@@ -67,7 +63,7 @@ def test_short_sim_run(tmp_path, runtime_dir, hand_id):
     assert [(row["object"], row["target_n"]) for row in m["table"]] == [("plastic-cup", 2.0), ("plastic-cup", 1.0)]
     for row in m["table"]:
         assert {"object", "target_n", "trials", "dropped_pct", "deformed_pct", "broken_pct"} <= set(row)
-        assert row["trials"] == 1
+        assert row["trials"] == 2
     assert "plastic-cup" in m["best"]
     assert m["baseline_table"] and m["baseline_fixed_table"] and m["baseline_fixed_duty_pct"]
     assert set(m["mean_final_duty_pct"]) == {"2", "1"}
@@ -75,7 +71,7 @@ def test_short_sim_run(tmp_path, runtime_dir, hand_id):
     assert m["comparison"]["force_mean_success_pct"] is not None
     with open(out / "trials.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 2 * 1 + 2 * 1 + 1
+    assert len(rows) == 2 * 2 + 2 * 1 + 1
     assert {r_["controller"] for r_ in rows} == {"force", "duty-matched", "duty-fixed"}
     force_rows = [r_ for r_ in rows if r_["controller"] == "force"]
     assert all(r_["reached"] == "1" for r_ in force_rows), force_rows
@@ -118,7 +114,7 @@ def test_policy_both_runs_the_adaptive_grasp_on_the_same_cups(tmp_path, runtime_
     # the internal-force models from free-space ramps on the same realistic plant, fitted in one process:
     # the run then skips its quick calibration over the bus (on a loaded machine its ramps can lose frames)
     out = tmp_path / "sg"
-    base = base_args(hand_id, sim_models(tmp_path / "cal"), sim=True)
+    base = base_args(hand_id, sim_models(tmp_path / "cal", kind="paper"), sim=True)
     a = all_exp.experiment_args(base, "safe-grasp", out, objects="paper-cup", forces="1", trials=2,
                                 duration_scale=0.3, baseline="none", policy="both")
     r = all_exp.run_one("safe-grasp", a)
