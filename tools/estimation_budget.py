@@ -591,6 +591,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-pressure", action="store_true", help="skip the +pressure candidates")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--markdown", action="store_true")
+    ap.add_argument("--quick", action="store_true",
+                    help="a check of the tool, not a measurement: one press series at 37.5 mm, one 1 s hold at 40 mm")
     ap.add_argument("--summarize", type=Path, nargs="+", metavar="RUN.json", help="one table of earlier --json runs")
     a = ap.parse_args(argv)
     if a.markdown and a.summarize and len(a.summarize) == 1:  # re-render one earlier run
@@ -599,7 +601,10 @@ def main(argv=None) -> int:
     if a.summarize:
         print(summary([json.loads(p.read_text()) for p in a.summarize]))
         return 0
-    r = run(a.seed, a.ramps, hold_s=a.hold_s, pressure=not a.no_pressure)
+    if a.quick:
+        r = run(a.seed, a.ramps, press_mm=[37.5], acc_mm=[40.0], hold_s=1.0, pressure=not a.no_pressure)
+    else:
+        r = run(a.seed, a.ramps, hold_s=a.hold_s, pressure=not a.no_pressure)
     if a.json:
         a.json.write_text(json.dumps(r, indent=1))
     print(markdown(r) if a.markdown else json.dumps(r, indent=1))
