@@ -20,9 +20,12 @@ REPO = Path(__file__).resolve().parents[1]
 LIB = REPO / "shared" / "softhand"
 SERVICES = REPO / "services"
 
-# no known crossings: the in-process loops tests and tools share are softhand_services.sim_board's
-# (closed_loop, grasp_loop, robustness), tools/ keeps their command lines
-ALLOWED_CROSSINGS: set[tuple[str, str]] = set()  # none: hardness reads the finger length from the sim-board's status
+# no known crossings but one: the in-process loops tests and tools share are softhand_services.sim_board's
+# (closed_loop, grasp_loop, robustness), tools/ keeps their command lines; hand-core runs the chain's own
+# service classes as nodes of one process (docs/decisions/0025); hardness reads the finger length from the
+# sim-board's status
+ALLOWED_CROSSINGS: set[tuple[str, str]] = {("hand_core", "board_io"), ("hand_core", "force_estimator"),
+                                           ("hand_core", "finger_controller")}
 FOLDERS = ("shared", "services", "tools", "tests", "deploy")  # the checkout's folders: never import names
 LIB_USES_SERVICE: set[tuple[str, str]] = set()  # none: `softhand doctor` and board-io share softhand.hardware
 
