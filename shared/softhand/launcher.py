@@ -393,7 +393,7 @@ def main(args) -> int:
                   zenoh_config=args.zenoh_config, board=args.board,
                   sim_profile=args.sim_profile, extra_args=service_args(args),
                   router_config=args.router_config, recorder_args=viewer_args(args),
-                  colocate=True if getattr(args, "colocate", False) else None)
+                  colocate=True if args.colocate else None)
     try:
         stack.start()
         stack._say("launcher", f"up: {', '.join(stack.names())} on {args.endpoint} (Ctrl-C stops and vents)")

@@ -127,8 +127,10 @@ def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id,
     # (the experiment repeats a repetition the controllers vented on a stall; a machine loaded far past its
     # 2 cores can exhaust those retries: one more whole run then, which must succeed)
     for attempt in range(2):
+        # reset_faults: a repetition that latched a vent (an approach pinned at the duty cap) is this test's to
+        # clear before the next run, as `experiment all` does between its parts
         a = all_exp.experiment_args(base, "contact-switch", tmp_path / f"cs{attempt}", reps=1, duration_scale=0.3,
-                                    gains="sim")
+                                    gains="sim", reset_faults=True)
         r = all_exp.run_one("contact-switch", a)
         if r["rc"] == 0 or "ControllerVented" not in str(r.get("error")):
             break
@@ -148,7 +150,7 @@ def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id,
     # a second trial then, and one of the two must reach the target
     for attempt in range(2):
         a = all_exp.experiment_args(base, "safe-grasp", tmp_path / f"sg{attempt}", objects="plastic-cup", forces="2",
-                                    trials=1, duration_scale=0.3, baseline="none", seed=3 + attempt)
+                                    trials=1, duration_scale=0.3, baseline="none", seed=3 + attempt, reset_faults=True)
         r = all_exp.run_one("safe-grasp", a)
         assert r["rc"] == 0, r.get("error")
         row = r["metrics"]["table"][0]

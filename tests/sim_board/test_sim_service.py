@@ -115,9 +115,12 @@ def test_serial_protocol_rates_duty_and_truth(stack_factory, endpoint, hand_id, 
         while time.monotonic() < deadline:
             b.send(P.Duty((5000, 5000, 5000)))
             time.sleep(0.05)
+        fed_until = time.monotonic()
         flex1 = b.of(P.Sensors)[-1][1].flex_adc
         assert all(f1 > f0 + 60 for f0, f1 in zip(flex0, flex1)), (flex0, flex1)
-        tr = wait_until(truths.last, 3, what="sim/truth")
+        # a truth from while the duty was fed (the newest one may come after the 250 ms watchdog, on a stall)
+        tr = wait_until(lambda: [m for t, m in truths.items if t_duty + 1.0 < t <= fed_until], 3,
+                        what="sim/truth while fed")[-1]
         assert tr.duty_pct == [50.0, 50.0, 50.0] and min(tr.bend_deg) > 60 and tr.object == "none"
         assert 60 < tr.pressure_kpa[0] < 70
         st_frames = b.of(P.Status, t_duty)
