@@ -145,22 +145,23 @@ def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id,
         assert k in m, k
     assert m["rms_error_n"] is not None and m["rms_error_n"] < 0.35
 
-    # -- a short safe grasp of the plastic cup: the three fingers settle on 2 N / 1 N / 1 N, lift, shake.
+    # -- a short safe grasp of the plastic cup: the three fingers settle on 1.5 N / 0.75 N / 0.75 N, lift, shake
+    # (2 N pinned finger 3 at the 85 % duty cap for some cups: 1.62 N, CI 2026-12-16).
     # A controller's stale-state vent (this shared machine stalling > 100 ms) lifts an unsettled grasp:
     # a second trial then, and one of the two must reach the target
     for attempt in range(2):
-        a = all_exp.experiment_args(base, "safe-grasp", tmp_path / f"sg{attempt}", objects="plastic-cup", forces="2",
+        a = all_exp.experiment_args(base, "safe-grasp", tmp_path / f"sg{attempt}", objects="plastic-cup", forces="1.5",
                                     trials=1, duration_scale=0.3, baseline="none", seed=3 + attempt, reset_faults=True)
         r = all_exp.run_one("safe-grasp", a)
         assert r["rc"] == 0, r.get("error")
         row = r["metrics"]["table"][0]
         print(f"safe-grasp on the firmware (attempt {attempt + 1}): {row}")
-        assert (row["object"], row["target_n"], row["trials"]) == ("plastic-cup", 2.0, 1)
+        assert (row["object"], row["target_n"], row["trials"]) == ("plastic-cup", 1.5, 1)
         assert {"dropped_pct", "deformed_pct", "broken_pct"} <= set(row)
         if row["reached_pct"] == 100.0:
             break
     assert row["reached_pct"] == 100.0, "no safe grasp reached its set-point in 2 trials"
-    assert 1.5 <= row["max_squeeze_mean_n"] <= 3.5, row  # the squeeze max(F3, F1 + F2) near 2 N
+    assert 1.0 <= row["max_squeeze_mean_n"] <= 3.0, row  # the squeeze max(F3, F1 + F2) near 1.5 N
 
     # -- kill board-io: the firmware's own watchdog vents every valve, seen on the pins in sim/truth
     cmd_pub = [s.declare_publisher(keys.cmd(i)) for i in C.FINGERS]
