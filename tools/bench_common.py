@@ -122,6 +122,28 @@ def cpu_snapshot(pids: dict[str, int]) -> dict[str, float]:
     return out
 
 
+def thread_cpu_snapshot(pid: int) -> dict[str, float]:
+    """CPU seconds (user + system) per thread NAME of one process (/proc/<pid>/task/*/stat; threads of one
+    name, e.g. Zenoh's tokio workers, summed)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                raw = f.read()
+        except OSError:
+            continue
+        name = raw[raw.index("(") + 1:raw.rindex(")")]
+        rest = raw[raw.rindex(")") + 2:].split()
+        name = name.rstrip("0123456789-") or name  # tokio-runtime-w 1..n, Thread-12 -> one row
+        out[name] = out.get(name, 0.0) + (int(rest[11]) + int(rest[12])) / tick
+    return out
+
+
 def stack_pids(stack) -> dict[str, int]:
     return {c.name: c.proc.pid for c in stack.children if c.proc is not None and c.proc.poll() is None}
 

@@ -78,6 +78,7 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
         pids = bc.stack_pids(st)
         t_begin_ns = time.time_ns()
         c0 = bc.cpu_snapshot(pids)
+        th0 = {n: bc.thread_cpu_snapshot(p) for n, p in pids.items()}
         t0 = time.monotonic()
         end = t0 + seconds + 0.5
         profilers = start_profilers(pids, profile or tmp / f"perf-{rate}", rate, seconds - 1.0, spy=bool(profile))
@@ -85,6 +86,7 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
             time.sleep(min(5.0, max(0.0, end - time.monotonic())))
             load.append(bc.loadavg()[0])
         c1 = bc.cpu_snapshot(pids)
+        th1 = {n: bc.thread_cpu_snapshot(p) for n, p in pids.items()}
         t_end_ns = time.time_ns()  # frames after this meet the shutdown (controllers stop first): not counted
         prof = finish_profilers(profilers, rate * max(1, int(seconds - 1.0)))
         wall = time.monotonic() - t0
@@ -95,7 +97,9 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
         out.close()
     cpu = {n: round(100 * (c1[n] - c0[n]) / wall, 2) for n in c1 if n in c0}
     res = analyse(log_base, t_begin_ns + int(warmup_s * 1e9), frames, rate, t_end_ns)
-    res.update(rate_hz=rate, cpu_pct=cpu, rss_mb=rss, loadavg_during=load, zenoh_config=zenoh_config or "default",
+    threads = {n: {t: round(100 * (v - th0[n].get(t, 0.0)) / wall, 2) for t, v in th1[n].items()
+                   if v - th0[n].get(t, 0.0) > 0} for n in th1 if n in th0}
+    res.update(rate_hz=rate, cpu_pct=cpu, cpu_threads_pct=threads, rss_mb=rss, loadavg_during=load, zenoh_config=zenoh_config or "default",
                wall_s=round(wall, 1))
     res["profile"] = prof
     res["ctx_switches_per_frame"] = {n: v["ctx_switches_per_frame"] for n, v in prof.items()
@@ -103,7 +107,7 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
     return res
 
 
-PROFILED = ("board-io", "force-estimator", "finger-controller-1", "sim-board", "router")
+PROFILED = ("board-io", "force-estimator", "finger-controller-1", "hand-core", "sim-board", "router")
 
 
 def start_profilers(pids: dict[str, int], out: Path, rate: int, seconds: float, spy: bool) -> list:
@@ -559,6 +563,7 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
             x["load"] += r.get("loadavg_during", [])
             x["stages"].append(r["stages"])
             runs.append({"variant": name, "rep": rep, "e2e": r["e2e"], "stages": r["stages"], "cpu_pct": r["cpu_pct"],
+                         "cpu_threads_pct": r.get("cpu_threads_pct"),
                          "loadavg_during": r.get("loadavg_during"), "unanswered": r["unanswered"],
                          "later_than_period": r["later_than_period"]})
             print(f"  {rate} Hz {name} rep {rep}: p50 {r['e2e'].get('p50_us')} µs, p99 {r['e2e'].get('p99_us')} µs, "
@@ -626,6 +631,9 @@ def report(r: dict) -> None:
     if "e2e" in r:
         print(f"frames {r['frames']}, answered {r['answered']}, unanswered {r['unanswered']}, "
               f"later than one period {r['later_than_period']}; CPU % {r['cpu_pct']}")
+        for proc, th in (r.get("cpu_threads_pct") or {}).items():
+            if proc != "sim-board":
+                print(f"  CPU % by thread, {proc}: {dict(sorted(th.items(), key=lambda kv: -kv[1]))}")
         rows.append({"what": "bus end-to-end (all fingers)", **r["e2e"]})
         for i, s in r["per_finger"].items():
             rows.append({"what": f"  finger {i}", **s})

@@ -69,7 +69,7 @@ def run(n_hands: int, rate: int, seconds: float, warmup_s: float, zenoh_config: 
     from softhand.launcher import Stack
 
     endpoint = bc.new_endpoint()
-    stacks, logs = [], []
+    stacks, logs, start_s, router_s = [], [], [], []
     out = open(tmp / f"scale-{n_hands}.log", "w")
     t_start = time.monotonic()
     try:
@@ -83,7 +83,10 @@ def run(n_hands: int, rate: int, seconds: float, warmup_s: float, zenoh_config: 
                        calibration_dir=str(tmp / "cal"), env=env, zenoh_config=zenoh_config,
                        extra_args=["--sensor-hz", str(rate), "--control-hz", str(rate)])
             stacks.append(st)
+            t_hand = time.monotonic()
             st.start(timeout_s=60)
+            start_s.append(round(time.monotonic() - t_hand, 2))
+            router_s.append(None if st.router_listen_s is None else round(st.router_listen_s, 2))
         startup_s = time.monotonic() - t_start
         sessions = [open_session(st.endpoint, "client", wait_s=10) for st in (stacks if router_per_hand else stacks[:1])]
         watches = [StatusWatch(x) for x in sessions]
@@ -129,6 +132,8 @@ def run(n_hands: int, rate: int, seconds: float, warmup_s: float, zenoh_config: 
     res = {
         "hands": n_hands, "routers": n_hands if router_per_hand else 1, "processes": len(pids), "rate_hz": rate, "seconds": round(wall, 1),
         "startup_s": round(startup_s, 1),
+        "start_s_by_hand": start_s,  # each hand's Stack.start: its router listening, then every token alive
+        "router_listen_s_by_hand": router_s,
         "cpu_total_pct": round(total_cpu, 1), "cpu_per_finger_pct": round(total_cpu / fingers, 2),
         "cpu_by_kind_avg_pct": {k: round(sum(v) / len(v), 2) for k, v in by_kind.items()},
         # one hand's services (board-io, estimator, 3 controllers, its router), sim-board apart
@@ -242,7 +247,8 @@ def main() -> int:
             print(f"{n} hands, {dep}: {r['processes']} procs, CPU {r['cpu_total_pct']}% ({r['cpu_per_finger_pct']}%/finger), "
                   f"RSS {r['rss_total_mb']} MB (PSS {r['pss_total_mb']}), p50 worst {r['latency_p50_us_worst']} us, "
                   f"p99 worst {r['latency_p99_us_worst']} us, late {r['e2e_later_than_period']}/{r['frames'] * 3}, "
-                  f"unanswered {r['unanswered']}, ctl misses {r['ctl_deadline_misses']}, load {r['loadavg_end']}",
+                  f"unanswered {r['unanswered']}, ctl misses {r['ctl_deadline_misses']}, load {r['loadavg_end']}; "
+                  f"start s per hand {r['start_s_by_hand']} (router listening {r['router_listen_s_by_hand']})",
                   flush=True)
     res["hands_carried_no_miss"] = carried
     _ratios(res["runs"], "hands", deps)

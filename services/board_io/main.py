@@ -197,6 +197,7 @@ class BoardIo:
         self._dirty = True
 
     def _io_loop(self) -> None:
+        realtime.name_os_thread("board-io-serial")
         s = self.cfg.serial
         delay = s.reconnect_min_s
         silence_s = max(1.0, 2 * s.hello_timeout_s, 5.0 / max(1, self.cfg.rates.sensor_hz))

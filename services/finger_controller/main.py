@@ -153,7 +153,8 @@ class FingerController:
         # change of mode, contact, fault, event or command verdict goes out at once
         key = (out.mode, out.contact, out.fault, out.event, out.saturated, lg.counters["cmds_accepted"],
                lg.counters["cmds_rejected"])
-        if key != self._ctl_key or now - self._ctl_t >= CONTROL_MIN_PERIOD_S:
+        # (hand-core: not even built while nobody reads it, TypedPublisher.wanted)
+        if (key != self._ctl_key or now - self._ctl_t >= CONTROL_MIN_PERIOD_S) and self.pub_control.wanted:
             self._ctl_key, self._ctl_t = key, now
             self.pub_control.put(FingerControl(
                 self.finger, out.seq, out.t_ns, out.mode, out.target_n, min(out.force_contact_n, 1000.0),

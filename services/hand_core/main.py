@@ -93,6 +93,7 @@ class HandCore:
 
     def _thread(self, name: str, fn) -> threading.Thread:
         def run():
+            realtime.name_os_thread(name.replace("finger-controller-", "controller-"))
             try:
                 fn()
             except Exception:

@@ -198,10 +198,9 @@ class Node:
         when congested; the encoding comes from the topic table when the key is in it.
         """
         if isinstance(key, Topic):
-            pub = TypedPublisher(self.session, key, self.keys.hand, finger, service)
-            if self.local is not None and self.local.wants(pub.key):
-                pub.local_hop(self.local)
-            return pub
+            # with a LocalHop: a hot key's puts are direct calls, any put inside one waits for its end, and Zenoh
+            # gets a put only while a subscriber outside this process matches
+            return TypedPublisher(self.session, key, self.keys.hand, finger, service, local=self.local)
         found = TOPICS.of_key(key)
         enc = zenoh.Encoding(found[0].encoding) if found is not None and found[0].message is not None else None
         if realtime:

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import IO
 
@@ -37,6 +38,12 @@ HUNG_CONFIRM_MAX_S = 30.0
 
 LIFE_FD_ENV = "SOFTHAND_LAUNCHER_FD"  # read end of the launcher's life pipe (softhand.bus watches it)
 
+# the router's start (a Python interpreter, zenoh, the TLS set-up) takes ~1 s of CPU: on a host whose cores
+# are busy with other hands it gets a small share of them, so its wait is start()'s whole timeout, never less
+# than this; a router that exits fails the start at once, with its last lines
+ROUTER_LISTEN_MIN_S = 10.0
+TAIL_LINES = 20  # a child's last output lines, kept for the error of a failed start
+
 
 @dataclass
 class Child:
@@ -51,6 +58,8 @@ class Child:
     token_since: float = 0.0  # monotonic time of the last PUT
     holds: tuple[str, ...] = ()  # the liveliness names of a process that runs several nodes (hand-core)
     present: set[str] = field(default_factory=set)  # which of them are declared now
+    tail: deque = field(default_factory=lambda: deque(maxlen=TAIL_LINES))  # its last output lines
+    pump: threading.Thread | None = None  # the thread that streams its output
 
     @property
     def tokens(self) -> tuple[str, ...]:
@@ -64,11 +73,15 @@ def module_available(service: str) -> bool:
         return False
 
 
-def wait_port(endpoint: str, timeout_s: float) -> bool:
+def wait_port(endpoint: str, timeout_s: float, proc: subprocess.Popen | None = None) -> bool:
+    """True once something accepts TCP connections on `endpoint`; False after `timeout_s`, or at once when
+    `proc` (the process that is to listen there) has exited."""
     host = endpoint.split("/", 1)[1].rsplit(":", 1)[0]
     port = endpoint_port(endpoint)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            return False
         try:
             with socket.create_connection((host, port), timeout=0.2):
                 return True
@@ -123,6 +136,7 @@ class Stack:
                                 router_config=router_config, recorder_args=recorder_args, colocate=self.colocate)]
         self._session = None
         self._threads: list[threading.Thread] = []
+        self.router_listen_s: float | None = None  # how long the router took to listen (start())
 
     # ------------------------------------------------------------ output
     def _say(self, who: str, line: str) -> None:
@@ -135,7 +149,9 @@ class Stack:
 
     def _pump(self, child: Child, proc: subprocess.Popen) -> None:
         for raw in iter(proc.stdout.readline, b""):
-            self._say(child.name, raw.decode(errors="replace").rstrip())
+            line = raw.decode(errors="replace").rstrip()
+            child.tail.append(line)
+            self._say(child.name, line)
 
     def _event(self, child: str, what: str) -> None:
         self.events.append((time.time(), child, what))
@@ -150,8 +166,10 @@ class Stack:
         child.alive_seen = False
         child.token = False
         child.present = set()
+        child.tail.clear()
         t = threading.Thread(target=self._pump, args=(child, child.proc), daemon=True)
         t.start()
+        child.pump = t
 
     def names(self) -> list[str]:
         return [c.name for c in self.children]
@@ -177,10 +195,9 @@ class Stack:
             security.ensure_credentials()  # once, before the children race for it
         for c in self.children:
             self._spawn(c)
-            if c.name == "router" and not wait_port(self.endpoint, 10.0):
-                self.stop()
-                raise RuntimeError(f"router did not listen on {self.endpoint}")
-        self._session = open_session(self.endpoint, "client", wait_s=10.0, identity="launcher")
+            if c.name == "router":
+                self._wait_router(c, max(ROUTER_LISTEN_MIN_S, timeout_s))
+        self._session = open_session(self.endpoint, "client", wait_s=max(10.0, timeout_s), identity="launcher")
         keys = Keys(self.hand_id or self._hand_id())
         self._keys = keys
         self._liveliness_sub = self._session.liveliness().declare_subscriber(
@@ -194,6 +211,24 @@ class Stack:
             if missing:
                 self._say("launcher", f"not alive after {timeout_s:.0f} s: {', '.join(missing)}")
         return self
+
+    def _wait_router(self, c: Child, timeout_s: float) -> None:
+        """Until the router listens (its time in `router_listen_s`); RuntimeError with the reason if it exits
+        first or does not listen within `timeout_s`. The others start after it: they connect to it."""
+        t0 = time.monotonic()
+        ok = wait_port(self.endpoint, timeout_s, c.proc)
+        self.router_listen_s = time.monotonic() - t0
+        if ok:
+            return
+        rc = c.proc.poll() if c.proc is not None else None
+        if rc is not None and c.pump is not None:
+            c.pump.join(timeout=2.0)  # its last lines, up to its end of output
+        tail = " | ".join(list(c.tail)[-5:])
+        self.stop()
+        if rc is not None:
+            raise RuntimeError(f"router exited with code {rc} before listening on {self.endpoint}"
+                               f" (after {self.router_listen_s:.1f} s): {tail or 'no output'}")
+        raise RuntimeError(f"router did not listen on {self.endpoint} within {timeout_s:.0f} s: {tail or 'no output'}")
 
     def _hand_id(self) -> str:
         from .config import load_hand

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
@@ -96,20 +97,35 @@ class TypedPublisher(Generic[M]):
     """A declared publisher of one topic: puts messages (or their bytes) with the topic's QoS and encoding."""
 
     def __init__(self, session: zenoh.Session, topic: Topic[M], hand: str, finger: int | None = None,
-                 service: str | None = None):
+                 service: str | None = None, *, local: LocalHop | None = None):
+        """`local` (hand-core's direct hop, docs/decisions/0025): this process's subscribers of the key are
+        called directly (`local_hop`), so Zenoh carries the puts to other processes only, and only while
+        one of them subscribes (a matching listener): no Zenoh put, no routing, for a key nobody outside
+        this process reads (most telemetry of a hand nobody watches)."""
         if topic.per_finger and finger is None:
             raise ValueError(f"topic {topic.name} is per finger: give finger=")
         self.topic, self.finger = topic, finger
         self.key = topic.key(hand, finger, service)
         self._cls = topic.message
         self._check_finger = topic.per_finger and self._cls is not None and "finger" in self._cls.SPEC
+        extra = {"allowed_destination": zenoh.Locality.REMOTE} if local is not None else {}
         self._pub = session.declare_publisher(self.key, encoding=zenoh.Encoding(topic.encoding),
-                                              **zenoh_qos(topic.qos))
+                                              **zenoh_qos(topic.qos), **extra)
         self._source_id = None  # set by stamp_source()
         self._source_sn = 0
         self._local: LocalHop | None = None  # set by local_hop(): same-process subscribers called at once
         self._local_fns: tuple = ()
         self._local_version = -1
+        self.remote = True  # a subscriber outside this process may read the key (always, without `local`)
+        self.skipped = 0  # puts no one outside this process subscribed to (not handed to Zenoh)
+        self._matching = None
+        if local is not None:
+            self._matching = self._pub.declare_matching_listener(self._on_matching)
+            self.remote = bool(self._pub.matching_status.matching)
+            self.local_hop(local)
+
+    def _on_matching(self, status) -> None:
+        self.remote = bool(status.matching)
 
     def stamp_source(self) -> TypedPublisher[M]:
         """Attach this publisher's id (its session's zid) to every put as Zenoh source info, which
@@ -120,7 +136,8 @@ class TypedPublisher(Generic[M]):
 
     def local_hop(self, hop: LocalHop) -> TypedPublisher[M]:
         """Deliver every put to the matching subscribers of this process first, in the putting thread
-        (hand-core, docs/decisions/0025); the bus still gets every put. Returns self."""
+        (hand-core, docs/decisions/0025); the bus still gets every put, after the chain of direct calls
+        the put started (LocalHop: the valve before the telemetry). Returns self."""
         self._local = hop
         return self
 
@@ -132,7 +149,23 @@ class TypedPublisher(Generic[M]):
             raise TypeError(f"{self.key} carries {self.topic.encoding}, not {type(msg).__name__}")
         if self._check_finger and msg.finger != self.finger:  # type: ignore[attr-defined]
             raise ValueError(f"finger {msg.finger} message on finger {self.finger}'s key")  # type: ignore[attr-defined]
+        if not self.wanted:  # nobody reads it: not even encoded
+            self.skipped += 1
+            return
         self._put(msg.encode())
+
+    @property
+    def wanted(self) -> bool:
+        """Whether a put now reaches anyone: a subscriber in this process (LocalHop) or outside it. Without
+        `local` always True; a caller may skip building a message nobody reads."""
+        if self.remote:
+            return True
+        hop = self._local
+        if hop is None:
+            return True
+        if self._local_version != hop.version:
+            self._local_fns, self._local_version = hop.targets(self.key), hop.version
+        return bool(self._local_fns)
 
     def _put(self, data) -> None:
         si = None
@@ -140,19 +173,49 @@ class TypedPublisher(Generic[M]):
             self._source_sn = (self._source_sn + 1) & 0xFFFFFFFF
             si = zenoh.SourceInfo(self._source_id, self._source_sn)
         hop = self._local
-        if hop is not None:
-            if self._local_version != hop.version:
-                self._local_fns, self._local_version = hop.targets(self.key), hop.version
-            if self._local_fns:
-                sample = LocalSample(self.key, bytes(data), si)
-                for fn in self._local_fns:
-                    fn(sample)  # a Node-guarded callback: it never raises into the publisher
+        if hop is None:
+            self._bus_put(data, si)
+            return
+        if self._local_version != hop.version:
+            self._local_fns, self._local_version = hop.targets(self.key), hop.version
+        chain = hop.chain
+        pending = chain.pending
+        if not self._local_fns:
+            if pending is None or not self.remote:
+                self._bus_put(data, si)
+            else:  # inside a chain of direct calls: after it, in put order
+                pending.append((self, data, si))
+            return
+        outer = pending is None
+        if outer:
+            chain.pending = pending = []
+        pending.append((self, data, si))  # before whatever its subscribers put: the bus sees causal order
+        if outer:
+            try:
+                self._deliver(data, si)
+            finally:
+                chain.pending = None
+                _flush(pending)
+        else:
+            self._deliver(data, si)
+
+    def _deliver(self, data, si) -> None:
+        sample = LocalSample(self.key, bytes(data), si)
+        for fn in self._local_fns:
+            fn(sample)  # a Node-guarded callback: it never raises into the publisher
+
+    def _bus_put(self, data, si) -> None:
+        if not self.remote:
+            self.skipped += 1
+            return
         if si is None:
             self._pub.put(data)
         else:
             self._pub.put(data, source_info=si)
 
     def undeclare(self) -> None:
+        if self._matching is not None:
+            self._matching.undeclare()
         self._pub.undeclare()
 
 
@@ -176,6 +239,19 @@ class TypedRing(Generic[M]):
         self._sub.undeclare()
 
 
+def _flush(pending: list) -> None:
+    """The bus copies of one chain's puts, in put order; every one is tried, the first failure raised after."""
+    err = None
+    for pub, data, si in pending:
+        try:
+            pub._bus_put(data, si)
+        except Exception as e:  # the caller counts a failed put (board-io: publish_errors)
+            if err is None:
+                err = RuntimeError(f"put on {pub.key} failed: {type(e).__name__}: {e}")
+    if err is not None:
+        raise err
+
+
 class _Payload:
     __slots__ = ("_data",)
 
@@ -196,6 +272,10 @@ class LocalSample:
         self.key_expr, self.payload, self.source_info = key, _Payload(data), source_info
 
 
+class _Chain(threading.local):
+    pending: list | None = None  # every thread starts outside a chain
+
+
 class LocalHop:
     """The in-process hop of a co-located hand (hand-core, docs/decisions/0025-colocated-hand-core.md).
 
@@ -203,12 +283,18 @@ class LocalHop:
     this process calls that process's subscribers of the key directly, in the putting thread, with the
     very bytes the bus gets; those subscribers take only REMOTE samples from Zenoh, so nothing arrives
     twice, and a foreign writer on the bus still reaches (and is refused by) the same checks.
+
+    The bus copies of the puts made during one such chain of calls (a sensor frame's states, duties and
+    controls; any publisher given this hop, hot key or not) go out when the chain returns, in put order:
+    the serial write of finger 3's duty does not wait for the Zenoh puts of fingers 1 and 2 (six puts of
+    20-40 µs each). Remote subscribers get every message as before, the chain's time later.
     """
 
     def __init__(self, key_exprs):
         self._hot = [zenoh.KeyExpr(k) for k in key_exprs]
         self._subs: list[tuple[zenoh.KeyExpr, Callable]] = []
         self.version = 0
+        self.chain = _Chain()  # .pending: the bus puts deferred in this thread's running chain
 
     def wants(self, key: str) -> bool:
         ke = zenoh.KeyExpr(key)

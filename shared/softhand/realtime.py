@@ -110,6 +110,21 @@ def apply_scheduling(rt_cfg) -> dict[str, str]:
     return info
 
 
+_PR_SET_NAME = 15
+
+
+def name_os_thread(name: str) -> None:
+    """Give the calling thread `name` in the OS too (Linux prctl, 15 bytes): `top -H`, /proc/<pid>/task and
+    the benchmarks' CPU per thread then tell hand-core's threads apart (Python names only its own copy)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_NAME, ctypes.c_char_p(name.encode()[:15]), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass  # not Linux: the Python name still shows in py-spy
+
+
 class GcWatch:
     """Counts collections of the cyclic collector and the longest pause (for the service status)."""
 
