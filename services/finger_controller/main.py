@@ -2,7 +2,7 @@
 
 State-driven by default: every new finger/<N>/state is stepped at once in the Zenoh
 callback (the sensor rate sets the pace; no wait for a tick), and a deadline loop at
-rates.control_hz (at most WATCHDOG_MAX_HZ, 100 Hz) is the watchdog: it vents on stale
+rates.control_hz (at most WATCHDOG_MAX_HZ, 20 Hz: the keep-alive's rate) is the watchdog: it vents on stale
 state, keeps the duty flowing to board-io when no state arrives, and publishes the status. `drive = "tick"`
 (control.drive in the hand config; the env SOFTHAND_CONTROL_DRIVE overrides it for benchmarks)
 is the classic alternative: the deadline loop takes the newest state from a
@@ -50,7 +50,11 @@ def _setting(cfg, name: str, default: str) -> str:
 # the status's jitter and latency figures cover the last 1024 steps (17 s at 60 Hz): sorting 4096 of each
 # at every status took 1-3 % of a core per controller
 STATS_WINDOW = 1024
-WATCHDOG_MAX_HZ = 100.0  # state drive: the deadline loop's rate cap (it steps nothing while states flow)
+# state drive: the deadline loop's rate cap. It steps nothing while states flow, it wakes exactly when the newest
+# state turns stale whatever its rate, and with no state it republishes at every tick: its own rate is the
+# keep-alive's. At control_hz (60 Hz; 100 Hz before) the three loops were a fifth of hand-core's CPU at 60 Hz and
+# woke 300 times a second beside a 1 kHz chain (docs/decisions/0029)
+WATCHDOG_MAX_HZ = 1.0 / KEEPALIVE_S
 CONTROL_MAX_HZ = 100.0  # FingerControl rate cap: at 60 Hz every step, at 1 kHz every 10 ms (and on changes)
 CONTROL_MIN_PERIOD_S = 1.0 / CONTROL_MAX_HZ - 1e-4  # a 100 Hz loop's jitter must not halve it
 
@@ -86,6 +90,8 @@ class FingerController:
         # state drive: the loop is only the watchdog (stale state, keep-alive, status), so above
         # WATCHDOG_MAX_HZ it does not wake at control_hz and compete with the states for the CPU
         hz = cfg.rates.control_hz if self.drive != Drive.STATE else min(cfg.rates.control_hz, WATCHDOG_MAX_HZ)
+        # state drive with no state: republish at every tick due (a 20 Hz tick lands ~KEEPALIVE_S after the last)
+        self._keepalive_s = KEEPALIVE_S - 0.5 / hz if self.drive == Drive.STATE else KEEPALIVE_S
         self.loop = DeadlineLoop(hz, window=STATS_WINDOW)
         self.gc_watch: realtime.GcWatch | None = None
         node.info.update({"finger": finger, "drive": drive, "transfer": transfer,
@@ -181,7 +187,7 @@ class FingerController:
             before = (self.logic.duty_pct, self.logic.mode, self.logic.fault)
             out = self.logic.step(now, st)
             changed = (out.duty_pct, out.mode, out.fault) != before or out.event
-            if st is not None or changed or now - self.last_pub >= KEEPALIVE_S:
+            if st is not None or changed or now - self.last_pub >= self._keepalive_s:
                 self._publish(out, now)
 
     def _stale_due(self, now: float) -> bool:
