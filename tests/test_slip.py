@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import random
 
 import numpy as np
 import pytest
@@ -147,3 +148,49 @@ def test_the_estimator_publishes_slip_on_the_finger_state():
     kpas = [50.0] * 59 + list(np.linspace(50.0, 10.0, 6)) + [5.0] * 30
     states = [vent.step(frame(k, f, p))[2] for k, (f, p) in enumerate(zip(forces, kpas))]
     assert not any(s.slip for s in states)
+
+
+def _reference_window_stats(h, force_n):
+    """The detector's window statistics as first written (list per quantity, `_slope`): the reference the
+    two-pass version must match to the bit."""
+    from softhand.slip import _slope
+
+    ts = [x[0] for x in h]
+    fs = [x[1] for x in h]
+    rate = -_slope(ts, fs)
+    drop = max(fs) - force_n
+    half = len(h) // 2
+    hl = list(h)
+    pa = [x[3] for x in hl[:2]]
+    pb = [x[3] for x in hl[-2:]]
+    dp = sum(pb) / 2.0 - sum(pa) / 2.0 if all(math.isfinite(x) for x in pa + pb) else math.nan
+    ba = [x[2] for x in hl[:half]]
+    bb = [x[2] for x in hl[half:]]
+    moved = abs(sum(bb) / len(bb) - sum(ba) / len(ba))
+    return rate, drop, dp, moved
+
+
+def test_window_stats_match_the_reference_to_the_bit_at_every_rate():
+    """The fast window statistics (hot path: per finger per frame) give exactly the first version's numbers,
+    over random windows of 4-101 samples (60 Hz to 1 kHz), noisy forces, NaN pressures and equal times."""
+    from collections import deque
+
+    from softhand.slip import _window_stats
+
+    rng = random.Random(18)
+    checked = 0
+    for k in range(3000):
+        n = rng.randint(4, 101)
+        t0 = rng.uniform(0.0, 1e4)
+        dt = rng.choice([1 / 60, 1 / 500, 1e-3, 0.0])
+        h = deque()
+        for j in range(n):
+            p_kpa = math.nan if rng.random() < 0.02 else rng.uniform(-200.0, 1000.0)
+            h.append((t0 + j * dt, rng.gauss(1.0, 0.3), rng.uniform(-10.0, 120.0), p_kpa))
+        f_now = rng.gauss(1.0, 0.3)
+        got, want = _window_stats(h, f_now), _reference_window_stats(h, f_now)
+        for g, w in zip(got, want):
+            assert (math.isnan(g) and math.isnan(w)) or (g == w and math.copysign(1, g) == math.copysign(1, w)), \
+                (k, n, got, want)
+        checked += 1
+    assert checked == 3000

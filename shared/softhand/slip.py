@@ -74,6 +74,44 @@ def _slope(t: list[float], y: list[float]) -> float:
     return sum((a - mt) * (b - my) for a, b in zip(t, y)) / sxx
 
 
+def _window_stats(h, force_n: float) -> tuple[float, float, float, float]:
+    """(rate, drop, dp, moved) of the window `h` of (t, force, bend, pressure), in two passes and no copies: the
+    estimator runs this per finger per frame over 6 samples at 60 Hz and 100 at 1 kHz (the list-building
+    version took 15-50 µs a call, a third of hand-core's frame at 1 kHz). The same sums in the same order
+    as `_slope` and the half-window means, so the same results to the bit (tests/test_slip.py).
+
+    rate: the force's least-squares drop rate (N/s); drop: from the window's peak to `force_n`; dp: the
+    pressure's change from the mean of the first two samples to the mean of the last two (nan if any is
+    nan); moved: |mean bend of the second half - mean bend of the first half|."""
+    n = len(h)
+    half = n // 2
+    st = sf = ba = bb = 0.0
+    fmax = -math.inf
+    k = 0
+    for t, f, b, _ in h:
+        st += t
+        sf += f
+        if f > fmax:
+            fmax = f
+        if k < half:
+            ba += b
+        else:
+            bb += b
+        k += 1
+    mt, my = st / n, sf / n
+    sxx = sxy = 0.0
+    for t, f, _, _ in h:
+        d = t - mt
+        sxx += d ** 2
+        sxy += d * (f - my)
+    rate = -(sxy / sxx) if sxx > 0.0 else -0.0
+    p0, p1, p2, p3 = h[0][3], h[1][3], h[-2][3], h[-1][3]
+    fin = math.isfinite
+    dp = (p2 + p3) / 2.0 - (p0 + p1) / 2.0 if fin(p0) and fin(p1) and fin(p2) and fin(p3) else math.nan
+    moved = abs(bb / (n - half) - ba / half)
+    return rate, fmax - force_n, dp, moved
+
+
 class SlipDetector:
     """Incipient slip of one finger (see the module docstring). `update` once per sample."""
 
@@ -104,20 +142,7 @@ class SlipDetector:
         rate = 0.0
         hit = False
         if contact and len(h) >= p.min_samples and t_s - h[0][0] >= 0.5 * p.window_s:
-            ts = [x[0] for x in h]
-            fs = [x[1] for x in h]
-            rate = -_slope(ts, fs)
-            drop = max(fs) - force_n  # from the window's peak to now
-            half = len(h) // 2
-            hl = list(h)
-            # the pressure's change over the window from its first and last two samples: at 60 Hz two samples
-            # span one period of the PWM's 30 Hz ripple, which their mean cancels (as the estimator's filter)
-            pa = [x[3] for x in hl[:2]]
-            pb = [x[3] for x in hl[-2:]]
-            dp = sum(pb) / 2.0 - sum(pa) / 2.0 if all(math.isfinite(x) for x in pa + pb) else math.nan
-            ba = [x[2] for x in hl[:half]]
-            bb = [x[2] for x in hl[half:]]
-            moved = abs(sum(bb) / len(bb) - sum(ba) / len(ba))  # half-window means: the flex noise averages
+            rate, drop, dp, moved = _window_stats(h, force_n)
             fast_drop = drop > p.drop_n and rate > p.drop_n / p.window_s
             # the force fell while the pressure did not (a vent or a lower set-point lowers the pressure first);
             # the bend moved while the pressure stood still
