@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 import bench_common as bc
-from bench_latency import analyse, env_set
+from bench_latency import analyse, env_set, parse_variants
 from softhand.contract import Keys, ServiceStatus
 
 
@@ -197,8 +197,15 @@ def main() -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--deployments", default="separate",
                     help=f"comma list of {', '.join(DEPLOYMENTS)}: each N (and rate) run every way, side by side")
+    ap.add_argument("--variants", default=None,
+                    help="instead of --deployments: 'NAME:ENV=V ...;NAME2:...' (bench_latency's form), e.g. a tree "
+                         "before a change: 'before:SOFTHAND_COLOCATE=1 PYTHONPATH=/tmp/before/pp;after:SOFTHAND_COLOCATE=1'")
     a = ap.parse_args()
-    deps = [x.strip() for x in a.deployments.split(",") if x.strip()]
+    if a.variants:
+        DEPLOYMENTS.update(parse_variants(a.variants))
+        deps = [n for n, _ in parse_variants(a.variants)]
+    else:
+        deps = [x.strip() for x in a.deployments.split(",") if x.strip()]
     bad = [x for x in deps if x not in DEPLOYMENTS]
     if bad:
         raise SystemExit(f"--deployments: unknown {bad}; known: {', '.join(DEPLOYMENTS)}")
