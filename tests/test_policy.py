@@ -11,6 +11,7 @@ from softhand.policy import (
     AdaptiveGrasp,
     FingerObs,
     PolicyParams,
+    contact_error_n,
     deflection_slope_mm_per_deg,
     run_adaptive,
 )
@@ -156,3 +157,71 @@ def test_summary_is_plain_data():
     json.dumps(s)
     assert s["final_force_n"] == pytest.approx(p.force_n, abs=1e-4) and math.isfinite(s["limit_n"])
     assert set(s["stiffness"]) == {1, 2, 3}
+
+
+# ---------------------------------------------------------------- per-finger floors (issue 19: the eggshell drops)
+
+
+def _cfg(cap=5.0):
+    return SimpleNamespace(estimator=SimpleNamespace(contact_on_n=0.15), limits=SimpleNamespace(max_target_n=cap))
+
+
+def test_contact_error_is_the_scale_part_of_the_held_out_rms():
+    # held_out = sqrt((scale^2 + free^2) / 2) (scale_calibration.py): sqrt(2) h bounds the scale RMS from above
+    scale, free = 0.286, 0.0005
+    h = math.sqrt(0.5 * (scale ** 2 + free ** 2))
+    e = contact_error_n(SimpleNamespace(held_out_rms_n=h))
+    assert scale <= e <= scale * 1.001
+    assert contact_error_n(SimpleNamespace(held_out_rms_n=None)) is None
+    assert contact_error_n(SimpleNamespace()) is None
+
+
+def test_finger_floor_is_the_fingers_touch_plus_its_own_error():
+    p = PolicyParams.from_config(_cfg(), {1: 0.001, 2: 0.001, 3: 0.006}, {1: 0.221, 2: 0.286, 3: 0.128})
+    assert p.finger_floor_n == pytest.approx((0.075 + 0.221, 0.075 + 0.286, 0.15 + 0.128))
+    assert p.floor_n == pytest.approx(2 * (0.15 + 3 * 0.006))  # the touch's uniform floor is unchanged
+    # no scale series (None, or only a free-space error of mN): no floor of its own beyond the touch
+    q = PolicyParams.from_config(_cfg(), {1: 0.001}, {1: None, 2: float("nan")})
+    assert q.finger_floor_n == (0.0, 0.0, 0.0)
+    # never above the hand's limit, even for a wild error
+    r = PolicyParams.from_config(_cfg(cap=0.4), None, {1: 3.0, 2: 3.0, 3: 3.0})
+    assert max(r.finger_floor_n) <= 0.4 and r.floor_n <= 0.4
+
+
+def test_from_models_reads_residual_and_error_per_finger():
+    m = {1: SimpleNamespace(residual_std_n=0.001, held_out_rms_n=0.2 / math.sqrt(2)),
+         2: SimpleNamespace(residual_std_n=0.002, held_out_rms_n=None), 3: None}
+    p = PolicyParams.from_models(_cfg(), m)
+    assert p.finger_floor_n == pytest.approx((0.075 + 0.2, 0.0, 0.0))
+    assert p.floor_n == pytest.approx(2 * (0.15 + 3 * 0.002))
+
+
+def test_a_side_finger_that_reads_high_gets_its_floor_and_finger_3_the_sum():
+    """Finger 2 has the largest error: its set-point is its floor, finger 1 the rest, finger 3 their sum
+    (statics: F3 = F1 + F2), and the touch itself still at the paper's split of the uniform floor."""
+    prm = PolicyParams(floor_n=0.34, finger_floor_n=(0.296, 0.361, 0.278))
+    hand = FakeHand(10.0)  # soft: its stiffness limit is below the floors, which win
+    p = AdaptiveGrasp(prm)
+    ready(p, hand)
+    assert AdaptiveGrasp(PolicyParams(floor_n=0.34)).limit_from({i: p._probes[i].result() for i in (1, 2, 3)}) < 0.5
+    assert hand.sent[0][1] == "approach" and hand.sent[0][2] == pytest.approx({1: 0.17, 2: 0.17, 3: 0.34})
+    tg = hand.sent[-1][2]
+    assert tg[2] >= 0.361 - 1e-9 and tg[1] >= 0.296 - 1e-9
+    assert tg[3] == pytest.approx(tg[1] + tg[2]) and tg[3] == pytest.approx(p.force_n)
+    assert p.start_n == pytest.approx(0.296 + 0.361) and p.limit_n >= p.start_n
+    # the split holds for any F: each side finger at its floor or above, finger 3 = F1 + F2 = F
+    for f in (0.7, 0.8, 1.0, 3.0):
+        t = p.targets(f)
+        assert t[1] >= 0.296 - 1e-9 and t[2] >= 0.361 - 1e-9 and t[3] == pytest.approx(max(f, 0.657))
+        assert t[3] == pytest.approx(t[1] + t[2])
+    assert p.targets(3.0)[1] == pytest.approx(1.5)  # well above the floors: the paper's split again
+
+
+def test_targets_never_exceed_the_hands_limit():
+    prm = PolicyParams(floor_n=0.4, cap_n=1.0, finger_floor_n=(0.9, 0.9, 0.5))
+    p = AdaptiveGrasp(prm)
+    ready(p, FakeHand(0.0))
+    assert p.floor_touched_n() <= 1.0 and p.limit_n <= 1.0 and p.start_n <= 1.0
+    for f in (0.1, 0.5, 1.0, 10.0):
+        t = p.targets(f)
+        assert max(t.values()) <= 1.0 + 1e-12 and t[3] == pytest.approx(t[1] + t[2])

@@ -4,7 +4,7 @@ The command line of softhand_services.sim_board.grasp_loop (the simulator's phys
 controllers and softhand.policy.AdaptiveGrasp on the simulated clock, no bus): an analysis tool; the
 reported numbers are `softhand experiment safe-grasp --policy adaptive`, which runs the real processes.
 
-    python tools/grasp_loop.py [--objects plastic-cup,paper-cup,eggshell] [--trials 20] [--fixed 1.0]
+    python tools/grasp_loop.py [--objects plastic-cup,paper-cup,eggshell] [--trials 20] [--fixed 1.0] [--models DIR]
 """
 
 from __future__ import annotations
@@ -28,9 +28,15 @@ def main(argv=None) -> int:
     ap.add_argument("--fixed", type=float, default=None, help="a fixed set-point of finger 3 instead of the policy")
     ap.add_argument("--profile", default="realistic")
     ap.add_argument("--json", default=None, help="write every trial here")
+    ap.add_argument("--models", default=None,
+                    help="a calibration's model files (finger<i>.json, e.g. a run's sim-calibration/) instead of the "
+                         "in-loop paper fit: the estimate the processes ran")
     a = ap.parse_args(argv)
     lp = GraspLoop(seed=a.seed, profile=a.profile)
-    lp.calibrate()
+    if a.models:
+        lp.load_models(a.models)
+    else:
+        lp.calibrate()
     print("calibration residual std (N):", {i: round(v, 4) for i, v in lp.residual.items()})
     rows = []
     for obj in a.objects.split(","):

@@ -45,6 +45,7 @@ class GraspLoop:
         self.seq = 0
         self.next_sensor = self.period
         self.residual = {}
+        self.models: dict = {}  # {finger: CalibrationModel} the estimator runs (calibrate / load_models)
         self.calibration_data: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # {finger: (bend_deg, force_measured_n)}
 
     # ---------------------------------------------------------------- plumbing
@@ -127,8 +128,25 @@ class GraspLoop:
         self.calibration_data = {i: (np.array(data[i][0]), np.array(data[i][1])) for i in FINGERS}
         for i, (bend, force) in self.calibration_data.items():
             fit = fit_internal_force(bend, force, self.cfg.estimator.max_degree)
-            self.est.set_model(i, fit.to_model(i, "grasp_loop"))
+            self.models[i] = fit.to_model(i, "grasp_loop")
+            self.est.set_model(i, self.models[i])
             self.residual[i] = float(fit.residual_std_n)
+
+    def load_models(self, directory) -> None:
+        """The model files a real calibration installed (`finger<i>.json`, e.g. from `calibrate --scale`, whose
+        family and correction differ per finger) instead of the in-loop paper fit: the same estimate as the
+        processes ran. The sim's parts are the scene's (not drawn from the seed), so they are the same hand."""
+        from pathlib import Path
+
+        from softhand.fitting import load_model
+
+        for i in FINGERS:
+            m = load_model(Path(directory) / f"finger{i}.json", i)
+            self.models[i] = m
+            self.est.set_model(i, m, now=True)
+            self.residual[i] = float(m.residual_std_n)
+        self.hand.place("none")
+        self.run(0.5)  # fresh states (the controllers accept commands) and the free-space re-zero
 
     # ---------------------------------------------------------------- trials
     def open_hand(self) -> None:
@@ -147,7 +165,7 @@ class GraspLoop:
         self.run(0.06)
         pol = None
         if fixed_n is None:
-            pol = AdaptiveGrasp(PolicyParams.from_config(self.cfg, self.residual))
+            pol = AdaptiveGrasp(PolicyParams.from_models(self.cfg, self.models))
             d = pol.start(h.t)
             self._send(d)
             state = {"ready": False}
@@ -168,17 +186,35 @@ class GraspLoop:
                 self.command(i, "approach", target_n=fixed_n * (1.0 if i == 3 else 0.5))
             self.run(3.0)
         f_before = [f.force for f in h.fingers]
+        est_before = [self.states[i].force_contact_n for i in FINGERS]
         ev0 = [self.states[i].slip_events for i in FINGERS]
         h.action("lift-shake", height_m=0.3, shake_s=shake_s, seed=int(ts % (2**62)))
-        self.run(h.scene.arm.lift_s + shake_s + 0.1, tick)
+        f_min = list(f_before)
+        lost: list = []  # when it dropped, s after the lift began
+        n_tick = [0]
+
+        def lift_tick():  # every 5 ms: the true forces' minimum; the policy's tick every 20 ms as before
+            if not h.dropped:
+                for j, f in enumerate(h.fingers):
+                    f_min[j] = min(f_min[j], f.force)
+            elif not lost:
+                lost.append(round(h.t - t_lift, 3))
+            n_tick[0] += 1
+            if tick is not None and n_tick[0] % 4 == 0:
+                tick()
+
+        t_lift = h.t
+        self.run(h.scene.arm.lift_s + shake_s + 0.1, lift_tick, tick_s=0.005)
         out = {"object": obj, "trial": k, "trial_seed": ts, "dropped": h.dropped, "deformed": h.deformed,
                "broken": h.broken, "max_squeeze_n": h.max_squeeze, "slip_mm": h.slip_mm,
-               "true_force_before_n": f_before, "est_force_n": [self.states[i].force_contact_n for i in FINGERS],
+               "true_force_before_n": f_before, "est_force_before_n": est_before,
+               "true_force_min_lift_n": f_min, "dropped_after_s": lost[0] if lost else None,
+               "est_force_n": [self.states[i].force_contact_n for i in FINGERS],
                "slip_events_lift": [self.states[i].slip_events - e for i, e in zip(FINGERS, ev0)]}
         out["success"] = not (out["dropped"] or out["deformed"] or out["broken"])
         if pol is not None:
             s = pol.summary()
-            out.update({k2: s[k2] for k2 in ("final_force_n", "start_n", "limit_n", "raises")})
+            out.update({k2: s[k2] for k2 in ("final_force_n", "start_n", "limit_n", "raises", "final_targets_n")})
             out["stiffness_low"] = {i: (v or {}).get("stiffness_low_n_per_deg") for i, v in s["stiffness"].items()}
         else:
             out["final_force_n"] = fixed_n

@@ -241,13 +241,13 @@ def grasp_adaptive(args) -> int:
         _err("grasp --adaptive finds the force itself: drop --force")
         return 2
     cfg = _hand_cfg(args)
-    res = {}
+    models = {}
     for i in FINGERS:
         try:
-            res[i] = float(load_model(cfg.calibration_path(i), i).residual_std_n)
-        except Exception:  # no model: the policy's default residual
-            pass
-    pol = AdaptiveGrasp(PolicyParams.from_config(cfg, res))
+            models[i] = load_model(cfg.calibration_path(i), i)
+        except Exception:  # no model: the policy's default residual, no finger floor
+            models[i] = None
+    pol = AdaptiveGrasp(PolicyParams.from_models(cfg, models))
     hand = _connect(args, cfg)
     if hand is None:
         return 1

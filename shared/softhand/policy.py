@@ -11,10 +11,14 @@ Phases:
           hardness method, made online);
   set     the stiffness gives the force limit (the force that would indent the object by
           `indent_mm` past the touch) and the starting force, half of that limit, never below the
-          floor; PI to it;
+          floor; PI to it, each finger at least at its own floor (`finger_floor_n`: its touch plus
+          the in-contact error the calibration measured on it), finger 3 at fingers 1 + 2;
   hold    ready to lift: every new slip event (finger state `slip_events`) raises the force by one
           step, bounded by the limit; otherwise the force stays: the lowest that has not slipped.
-Finger 3 (the opposable finger) gets the force F, fingers 1 and 2 F / 2 each (the paper's split).
+Finger 3 (the opposable finger) gets the force F, fingers 1 and 2 F / 2 each (the paper's split);
+from the set phase on a side finger whose own floor is above F / 2 gets its floor, and finger 3 the
+sum of the side fingers' set-points: the statics of this grasp (finger 3 opposes 1 and 2, so
+F3 = F1 + F2 once lifted) admit no other consistent set of three force set-points.
 
 Every number comes from the hand config, the calibration or physics (PolicyParams), none from
 the paper's Table I; `bounds()` never exceeds `limits.max_target_n`.
@@ -71,18 +75,63 @@ class PolicyParams:
     hold_s: float = 0.3
     #: a phase that has not settled after this long goes on (a target out of reach); 0 = wait forever
     phase_timeout_s: float = 6.0
+    #: each finger's own lowest set-point once touched (N; fingers 1, 2, 3): the finger's touch (touch_n x its
+    #: share) plus the in-contact error the calibration measured on that finger (`contact_error_n`: the scale
+    #: series' held-out RMS), so that at one RMS of error the finger still presses with its touch force. Zero
+    #: (no scale series): the uniform split at floor_n only. Why (docs/decisions/0024, "Per-finger floors"):
+    #: a side finger whose estimate reads high holds a true force near zero at F / 2 and loses the object
+    #: when it is lifted
+    finger_floor_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @classmethod
-    def from_config(cls, cfg, residual_std_n: Mapping[int, float] | None = None, **over) -> PolicyParams:
-        """From the hand config (limits, contact threshold) and the calibration's residuals (per finger)."""
+    def from_config(cls, cfg, residual_std_n: Mapping[int, float] | None = None,
+                    contact_error_n: Mapping[int, float | None] | None = None, **over) -> PolicyParams:
+        """From the hand config (limits, contact threshold) and the calibration: the free-space residual std
+        and the in-contact error (`contact_error_n`, from the scale series) per finger."""
         touch = float(cfg.estimator.contact_on_n)
+        cap = float(cfg.limits.max_target_n)
         res = max((float(v) for v in (residual_std_n or {}).values() if v is not None and math.isfinite(v)),
                   default=0.05)
         floor = 2.0 * (touch + 3.0 * res)  # fingers 1 and 2 get half of finger 3's force
-        kw = {"floor_n": min(floor, float(cfg.limits.max_target_n)), "cap_n": float(cfg.limits.max_target_n),
-              "touch_n": touch, "step_min_n": max(0.05, 2.0 * res)}
+        err = contact_error_n or {}
+        ff = tuple(min(touch * SHARE[i] + _finite_or_zero(err.get(i)), cap) if _finite_or_zero(err.get(i)) > 0.0
+                   else 0.0 for i in FINGERS)
+        kw = {"floor_n": min(floor, cap), "cap_n": cap, "touch_n": touch, "step_min_n": max(0.05, 2.0 * res),
+              "finger_floor_n": ff}
         kw.update(over)
         return cls(**kw)
+
+    @classmethod
+    def from_models(cls, cfg, models: Mapping[int, object | None], **over) -> PolicyParams:
+        """From the hand config and the installed calibration models (softhand.contract.CalibrationModel per
+        finger, None where there is none): what the experiment, the CLI and the in-process loop all use."""
+        res = {i: float(m.residual_std_n) for i, m in models.items() if m is not None}
+        err = {i: contact_error_n(m) for i, m in models.items() if m is not None}
+        return cls.from_config(cfg, res, err, **over)
+
+
+def contact_error_n(model) -> float | None:
+    """The in-contact RMS error of a finger's estimate that its calibration measured, N (None: not measured).
+
+    `softhand calibrate --scale` chooses the family on held_out_rms_n = sqrt((scale_rms^2 + free_rms^2) / 2)
+    (services/supervisor/experiments/scale_calibration.py): the RMS against the scale over the held-out presses
+    (0.9-3.4 N) pooled with the free-space held-out RMS. So scale_rms = sqrt(2 h^2 - free_rms^2) <= sqrt(2) h:
+    sqrt(2) h bounds the in-contact error from above (free_rms is a few mN: the bound is tight). Without a
+    scale series held_out_rms_n is the free-space error only (a few mN), which bounds nothing in contact: the
+    finger floor is then the touch plus that (the uniform floor_n still applies).
+    """
+    h = getattr(model, "held_out_rms_n", None)
+    if h is None or not math.isfinite(float(h)) or float(h) < 0.0:
+        return None
+    return math.sqrt(2.0) * float(h)
+
+
+def _finite_or_zero(x) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return 0.0
+    return v if math.isfinite(v) and v > 0.0 else 0.0
 
 
 @dataclass
@@ -132,7 +181,28 @@ class AdaptiveGrasp:
 
     # ------------------------------------------------------------ helpers
     def targets(self, force_n: float) -> dict[int, float]:
-        return {i: force_n * SHARE[i] for i in FINGERS}
+        """Set-points for finger 3's force F: the paper's split (F / 2 to fingers 1 and 2) while touching; from the
+        set phase on each side finger at least at its own floor, the other side finger the rest of F (at least
+        its floor), and finger 3 at their sum (F3 = F1 + F2); all within cap_n."""
+        p = self.params
+        if self.phase == "touch":
+            return {i: min(force_n * SHARE[i], p.cap_n) for i in FINGERS}
+        ff = {i: p.finger_floor_n[i - 1] for i in FINGERS}
+        f = max(force_n, ff[3])
+        hi, lo = (2, 1) if ff[2] > ff[1] else (1, 2)
+        t = {hi: max(0.5 * f, ff[hi])}
+        t[lo] = max(f - t[hi], ff[lo])
+        t[3] = t[1] + t[2]
+        if t[3] > p.cap_n:  # never above the hand's limit: scale the side fingers down with finger 3
+            k = p.cap_n / t[3]
+            t = {i: v * k for i, v in t.items()}
+        return {i: t[i] for i in FINGERS}
+
+    def floor_touched_n(self) -> float:
+        """Finger 3's lowest set-point once touched: floor_n, and the finger floors summed as targets() does."""
+        p = self.params
+        ff = p.finger_floor_n
+        return min(max(p.floor_n, ff[0] + ff[1], ff[2]), p.cap_n)
 
     def _enter(self, t_s: float, phase: str, event: str = "") -> None:
         self.phase = phase
@@ -189,11 +259,14 @@ class AdaptiveGrasp:
         fits: dict[int, Stiffness | None] = {i: pr.result() for i, pr in self._probes.items()}
         self.stiffness = {i: (f.to_dict() if f is not None else None) for i, f in fits.items()}
         self.limit_n = self.limit_from(fits)
-        self.start_n = min(max(0.5 * self.limit_n, p.floor_n), self.limit_n, p.cap_n)
-        ev = (f"stiffness(low) {', '.join(_fmt_k(f) for f in fits.values())} N/deg -> limit {self.limit_n:.3f} N, "
-              f"start {self.start_n:.3f} N" + (" (touch not settled)" if timed_out else ""))
+        self.start_n = min(max(0.5 * self.limit_n, self.floor_touched_n()), self.limit_n, p.cap_n)
         self.force_n = self.start_n
-        self._enter(t_s, "set", ev)
+        self._enter(t_s, "set")
+        tg = self.targets(self.force_n)
+        ev = (f"stiffness(low) {', '.join(_fmt_k(f) for f in fits.values())} N/deg -> limit {self.limit_n:.3f} N, "
+              f"start {self.start_n:.3f} N (fingers {', '.join(f'{tg[i]:.3f}' for i in FINGERS)})"
+              + (" (touch not settled)" if timed_out else ""))
+        self.log[-1] = (self.log[-1][0], "set", ev)
         return Decision("set", self.targets(self.force_n), "force", event=ev)
 
     def limit_from(self, fits: Mapping[int, Stiffness | None]) -> float:
@@ -201,21 +274,24 @@ class AdaptiveGrasp:
 
         Per finger: limit_i = (touch_i + k_low_i x indent_deg_i) / share_i, with k_low the conservative
         stiffness (N/deg) and indent_deg = indent_mm / (mm of indentation per degree at the touch bend).
-        No fit (too few samples): the floor (nothing is known, so nothing more is risked).
+        No fit (too few samples): the floor (nothing is known, so nothing more is risked). Never below the floor
+        once touched (`floor_touched_n`): the floors are what keeps every finger on the object, the limit is the
+        fit's conservative guess at the crush bound.
         """
         p = self.params
         lim = p.cap_n
+        floor = self.floor_touched_n()
         for i in FINGERS:
             f = fits.get(i)
             if f is None:
-                return min(p.floor_n, p.cap_n)
+                return floor
             k = f.stiffness_low_n_per_deg
             if not math.isfinite(k):
                 continue
             mmpd = deflection_slope_mm_per_deg(f.bend_at_contact_deg, p.finger_length_mm)
             touch_i = p.touch_n * SHARE[i] if i != 3 else p.touch_n
             lim = min(lim, (touch_i + k * p.indent_mm / mmpd) / SHARE[i])
-        return max(min(lim, p.cap_n), min(p.floor_n, p.cap_n))
+        return max(min(lim, p.cap_n), floor)
 
     def step_n(self) -> float:
         p = self.params
@@ -242,6 +318,7 @@ class AdaptiveGrasp:
 
     def summary(self) -> dict:
         return {"phase": self.phase, "final_force_n": round(self.force_n, 4), "start_n": _r(self.start_n),
+                "final_targets_n": {i: round(v, 4) for i, v in self.targets(self.force_n).items()},
                 "limit_n": _r(self.limit_n), "raises": len(self.raises), "raise_log": list(self.raises),
                 "stiffness": self.stiffness, "params": asdict(self.params), "log": list(self.log)}
 

@@ -45,18 +45,18 @@ class _PolicyDriver:
 
 
 def adaptive_params(sup, o: dict):
-    """PolicyParams from the hand config and this run's calibration (residual std per finger)."""
+    """PolicyParams from the hand config and this run's calibration (per finger: the residual std and the
+    in-contact error of the scale series, softhand.policy.contact_error_n)."""
+    from softhand.fitting import load_model
     from softhand.policy import PolicyParams
 
-    res = {}
+    models = {}
     for i in FINGERS:
         try:
-            from softhand.fitting import load_model
-
-            res[i] = float(load_model(sup.cfg.calibration_path(i), i).residual_std_n)
-        except Exception:  # no model file: PolicyParams' default residual
-            pass
-    return PolicyParams.from_config(sup.cfg, res)
+            models[i] = load_model(sup.cfg.calibration_path(i), i)
+        except Exception:  # no model file: PolicyParams' default residual, no finger floor
+            models[i] = None
+    return PolicyParams.from_models(sup.cfg, models)
 
 
 def grasp_adaptive(sup, o: dict):
