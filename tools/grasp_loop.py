@@ -31,13 +31,20 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default=None,
                     help="a calibration's model files (finger<i>.json, e.g. a run's sim-calibration/) instead of the "
                          "in-loop paper fit: the estimate the processes ran")
+    ap.add_argument("--no-finger-floors", action="store_true",
+                    help="the policy without its per-finger floors (decision 0024's first version), for comparison")
     a = ap.parse_args(argv)
     lp = GraspLoop(seed=a.seed, profile=a.profile)
+    if a.no_finger_floors:
+        lp.policy_over["finger_floor_n"] = (0.0, 0.0, 0.0)
     if a.models:
         lp.load_models(a.models)
     else:
         lp.calibrate()
     print("calibration residual std (N):", {i: round(v, 4) for i, v in lp.residual.items()})
+    from softhand.policy import PolicyParams
+    print("policy floors (N): uniform", round(PolicyParams.from_models(lp.cfg, lp.models, **lp.policy_over).floor_n, 4),
+          "per finger", [round(x, 4) for x in PolicyParams.from_models(lp.cfg, lp.models, **lp.policy_over).finger_floor_n])
     rows = []
     for obj in a.objects.split(","):
         res = [lp.trial(obj, k, a.seed, a.fixed) for k in range(a.trials)]

@@ -46,6 +46,7 @@ class GraspLoop:
         self.next_sensor = self.period
         self.residual = {}
         self.models: dict = {}  # {finger: CalibrationModel} the estimator runs (calibrate / load_models)
+        self.policy_over: dict = {}  # PolicyParams fields to override (analysis: e.g. finger_floor_n off)
         self.calibration_data: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # {finger: (bend_deg, force_measured_n)}
 
     # ---------------------------------------------------------------- plumbing
@@ -165,7 +166,7 @@ class GraspLoop:
         self.run(0.06)
         pol = None
         if fixed_n is None:
-            pol = AdaptiveGrasp(PolicyParams.from_models(self.cfg, self.models))
+            pol = AdaptiveGrasp(PolicyParams.from_models(self.cfg, self.models, **self.policy_over))
             d = pol.start(h.t)
             self._send(d)
             state = {"ready": False}
