@@ -42,3 +42,26 @@ def test_a_fixed_grasp_of_the_eggshell_balances_and_holds(loop):
     assert r["max_squeeze_n"] < 2.0 + 0.5, r  # the target plus the tolerance, not the chatter's 5-9 N
     a, b, c = r["true_force_before_n"]
     assert c > 1.0 and a + b == pytest.approx(c, abs=loop.hand.mu * loop.hand.mass * 9.81 + 1e-3)
+
+
+def test_a_side_finger_that_reads_high_keeps_the_eggshell_with_its_floor():
+    """Finger 2 reads 50 % high in contact (as the full run's uncorrected finger 2 read high, decision 0024's
+    revision) and its calibration says so (held_out_rms_n): its own floor keeps its true force up through
+    the lift; without the floor it presses with almost nothing."""
+    import dataclasses
+    import math
+
+    lp = G.GraspLoop(seed=2)
+    lp.calibrate(ramps=3)
+    hi = dataclasses.replace(lp.models[2], gain=1.5, held_out_rms_n=0.2 / math.sqrt(2.0))
+    lp.models[2] = hi
+    lp.est.set_model(2, hi, now=True)
+    lp.policy_over = {"finger_floor_n": (0.0, 0.0, 0.0)}
+    bare = lp.trial("eggshell", 0, seed=2)
+    lp.policy_over = {}
+    r = lp.trial("eggshell", 0, seed=2)
+    t = r["final_targets_n"]
+    assert t[2] >= 0.075 + 0.2 - 1e-6 and t[3] == pytest.approx(t[1] + t[2], abs=1e-3), r
+    assert t[3] <= lp.cfg.limits.max_target_n
+    assert r["success"], r
+    assert r["true_force_min_lift_n"][1] > 0.08 and bare["true_force_min_lift_n"][1] < 0.06, (r, bare)

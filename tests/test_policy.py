@@ -197,31 +197,32 @@ def test_from_models_reads_residual_and_error_per_finger():
 
 
 def test_a_side_finger_that_reads_high_gets_its_floor_and_finger_3_the_sum():
-    """Finger 2 has the largest error: its set-point is its floor, finger 1 the rest, finger 3 their sum
-    (statics: F3 = F1 + F2), and the touch itself still at the paper's split of the uniform floor."""
+    """Once touched, each side finger at max(F / 2, its own floor) and finger 3 at their sum (statics:
+    F3 = F1 + F2); the touch itself still at the paper's split of the uniform floor."""
     prm = PolicyParams(floor_n=0.34, finger_floor_n=(0.296, 0.361, 0.278))
-    hand = FakeHand(10.0)  # soft: its stiffness limit is below the floors, which win
+    hand = FakeHand(10.0)  # soft: its stiffness limit is low, the finger floors still apply
     p = AdaptiveGrasp(prm)
     ready(p, hand)
-    assert AdaptiveGrasp(PolicyParams(floor_n=0.34)).limit_from({i: p._probes[i].result() for i in (1, 2, 3)}) < 0.5
     assert hand.sent[0][1] == "approach" and hand.sent[0][2] == pytest.approx({1: 0.17, 2: 0.17, 3: 0.34})
-    tg = hand.sent[-1][2]
-    assert tg[2] >= 0.361 - 1e-9 and tg[1] >= 0.296 - 1e-9
-    assert tg[3] == pytest.approx(tg[1] + tg[2]) and tg[3] == pytest.approx(p.force_n)
-    assert p.start_n == pytest.approx(0.296 + 0.361) and p.limit_n >= p.start_n
-    # the split holds for any F: each side finger at its floor or above, finger 3 = F1 + F2 = F
+    assert p.limit_n < 0.5 and p.start_n == pytest.approx(0.34)  # the grip F itself is bounded as before
+    assert hand.sent[-1][2] == pytest.approx({1: 0.296, 2: 0.361, 3: 0.657})
+    assert p.summary()["final_force_n"] == pytest.approx(0.657)  # finger 3's set-point, not F
     for f in (0.7, 0.8, 1.0, 3.0):
         t = p.targets(f)
-        assert t[1] >= 0.296 - 1e-9 and t[2] >= 0.361 - 1e-9 and t[3] == pytest.approx(max(f, 0.657))
+        assert t[1] == pytest.approx(max(f / 2, 0.296)) and t[2] == pytest.approx(max(f / 2, 0.361))
         assert t[3] == pytest.approx(t[1] + t[2])
-    assert p.targets(3.0)[1] == pytest.approx(1.5)  # well above the floors: the paper's split again
+    assert p.targets(3.0) == pytest.approx({1: 1.5, 2: 1.5, 3: 3.0})  # above the floors: the paper's split
+    # finger 3's own floor above the side fingers' sum: they share the rise
+    q = AdaptiveGrasp(PolicyParams(floor_n=0.34, finger_floor_n=(0.0, 0.0, 0.6)))
+    ready(q, FakeHand(10.0))
+    assert q.targets(0.34) == pytest.approx({1: 0.3, 2: 0.3, 3: 0.6})
 
 
 def test_targets_never_exceed_the_hands_limit():
-    prm = PolicyParams(floor_n=0.4, cap_n=1.0, finger_floor_n=(0.9, 0.9, 0.5))
+    prm = PolicyParams(floor_n=0.4, cap_n=1.0, finger_floor_n=(0.9, 0.9, 1.5))
     p = AdaptiveGrasp(prm)
     ready(p, FakeHand(0.0))
-    assert p.floor_touched_n() <= 1.0 and p.limit_n <= 1.0 and p.start_n <= 1.0
+    assert p.limit_n <= 1.0 and p.start_n <= 1.0
     for f in (0.1, 0.5, 1.0, 10.0):
         t = p.targets(f)
         assert max(t.values()) <= 1.0 + 1e-12 and t[3] == pytest.approx(t[1] + t[2])

@@ -164,7 +164,7 @@ class AdaptiveGrasp:
 
     params: PolicyParams = field(default_factory=PolicyParams)
     phase: str = "idle"
-    force_n: float = 0.0  # finger 3's current set-point
+    force_n: float = 0.0  # the grip F: finger 3's set-point where no finger floor binds (targets())
     limit_n: float = math.nan
     start_n: float = math.nan
     stiffness: dict = field(default_factory=dict)  # finger -> Stiffness.to_dict()
@@ -181,28 +181,21 @@ class AdaptiveGrasp:
 
     # ------------------------------------------------------------ helpers
     def targets(self, force_n: float) -> dict[int, float]:
-        """Set-points for finger 3's force F: the paper's split (F / 2 to fingers 1 and 2) while touching; from the
-        set phase on each side finger at least at its own floor, the other side finger the rest of F (at least
-        its floor), and finger 3 at their sum (F3 = F1 + F2); all within cap_n."""
+        """Set-points for the grip F: the paper's split (F to finger 3, F / 2 to fingers 1 and 2) while touching;
+        from the set phase on each side finger at max(F / 2, its own floor) and finger 3 at their sum
+        (F3 = F1 + F2, at least its own floor); all within cap_n. Finger 3's set-point is F where no floor binds."""
         p = self.params
         if self.phase == "touch":
             return {i: min(force_n * SHARE[i], p.cap_n) for i in FINGERS}
-        ff = {i: p.finger_floor_n[i - 1] for i in FINGERS}
-        f = max(force_n, ff[3])
-        hi, lo = (2, 1) if ff[2] > ff[1] else (1, 2)
-        t = {hi: max(0.5 * f, ff[hi])}
-        t[lo] = max(f - t[hi], ff[lo])
+        ff = p.finger_floor_n
+        t = {1: max(0.5 * force_n, ff[0]), 2: max(0.5 * force_n, ff[1])}
         t[3] = t[1] + t[2]
+        if ff[2] > t[3]:  # finger 3's own floor: the side fingers share the rise
+            t = {1: t[1] + 0.5 * (ff[2] - t[3]), 2: t[2] + 0.5 * (ff[2] - t[3]), 3: ff[2]}
         if t[3] > p.cap_n:  # never above the hand's limit: scale the side fingers down with finger 3
             k = p.cap_n / t[3]
             t = {i: v * k for i, v in t.items()}
         return {i: t[i] for i in FINGERS}
-
-    def floor_touched_n(self) -> float:
-        """Finger 3's lowest set-point once touched: floor_n, and the finger floors summed as targets() does."""
-        p = self.params
-        ff = p.finger_floor_n
-        return min(max(p.floor_n, ff[0] + ff[1], ff[2]), p.cap_n)
 
     def _enter(self, t_s: float, phase: str, event: str = "") -> None:
         self.phase = phase
@@ -259,7 +252,7 @@ class AdaptiveGrasp:
         fits: dict[int, Stiffness | None] = {i: pr.result() for i, pr in self._probes.items()}
         self.stiffness = {i: (f.to_dict() if f is not None else None) for i, f in fits.items()}
         self.limit_n = self.limit_from(fits)
-        self.start_n = min(max(0.5 * self.limit_n, self.floor_touched_n()), self.limit_n, p.cap_n)
+        self.start_n = min(max(0.5 * self.limit_n, p.floor_n), self.limit_n, p.cap_n)
         self.force_n = self.start_n
         self._enter(t_s, "set")
         tg = self.targets(self.force_n)
@@ -274,13 +267,13 @@ class AdaptiveGrasp:
 
         Per finger: limit_i = (touch_i + k_low_i x indent_deg_i) / share_i, with k_low the conservative
         stiffness (N/deg) and indent_deg = indent_mm / (mm of indentation per degree at the touch bend).
-        No fit (too few samples): the floor (nothing is known, so nothing more is risked). Never below the floor
-        once touched (`floor_touched_n`): the floors are what keeps every finger on the object, the limit is the
-        fit's conservative guess at the crush bound.
+        No fit (too few samples): the floor (nothing is known, so nothing more is risked). The finger floors
+        apply on top (`targets`): they keep every finger on the object; the limit is the fit's conservative
+        guess at the crush bound.
         """
         p = self.params
         lim = p.cap_n
-        floor = self.floor_touched_n()
+        floor = min(p.floor_n, p.cap_n)
         for i in FINGERS:
             f = fits.get(i)
             if f is None:
@@ -317,8 +310,9 @@ class AdaptiveGrasp:
         return Decision("hold", self.targets(new), "force", ready=True, event=ev)
 
     def summary(self) -> dict:
-        return {"phase": self.phase, "final_force_n": round(self.force_n, 4), "start_n": _r(self.start_n),
-                "final_targets_n": {i: round(v, 4) for i, v in self.targets(self.force_n).items()},
+        tg = self.targets(self.force_n)
+        return {"phase": self.phase, "final_force_n": round(tg[3], 4), "grip_n": round(self.force_n, 4),
+                "start_n": _r(self.start_n), "final_targets_n": {i: round(v, 4) for i, v in tg.items()},
                 "limit_n": _r(self.limit_n), "raises": len(self.raises), "raise_log": list(self.raises),
                 "stiffness": self.stiffness, "params": asdict(self.params), "log": list(self.log)}
 
