@@ -257,7 +257,7 @@ def _attempt(sup, obj, target_n, k, controller, o, duties):
         j = lift_and_judge(sup, o, ts, tick=pol.tick if pol is not None else None)
         vented = vented_fingers(sup, mode)
     if pol is not None:
-        target_n = pol.policy.force_n
+        target_n = pol.policy.targets(pol.policy.force_n)[3]  # finger 3's set-point (finger floors included)
         POLICY_LOG.append({"object": obj, "trial": k, "trial_seed": ts, **pol.policy.summary()})
     t3 = time.monotonic()
     release(sup, o)
