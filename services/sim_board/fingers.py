@@ -31,6 +31,32 @@ def reach_slope(theta_rad: float) -> float:
     return (theta_rad * s - (1.0 - c)) / (theta_rad * theta_rad)
 
 
+def arc_centroid(theta_rad: float) -> tuple[float, float]:
+    """Centroid of a uniform constant-curvature finger bent by theta, per mm of its length.
+
+    (along the straight finger's axis from the base, towards the side it bends to):
+    ((1 - cos t) / t^2, (t - sin t) / t^2), from (1/2, 0) straight to (4/pi^2, (pi/2 - 1) 4/pi^2) at 90 deg.
+    """
+    t2 = theta_rad * theta_rad
+    if theta_rad < 1e-2:  # series: the closed form loses digits to cancellation near 0
+        return 0.5 - t2 / 24.0 + t2 * t2 / 720.0, theta_rad * (1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0)
+    return (1.0 - math.cos(theta_rad)) / t2, (theta_rad - math.sin(theta_rad)) / t2
+
+
+def inertial_closing_n(mass_kg: float, length_mm: float, contact_arm_mm: float, theta_deg: float,
+                       acc_axial_m_s2: float, acc_toward_m_s2: float) -> float:
+    """The finger's own mass under the arm's acceleration, as a contact force at the contact arm (N, > 0 closes).
+
+    `acc_axial` / `acc_toward` are the pseudo-acceleration the finger feels (minus the hand's acceleration)
+    along the straight finger's axis (base to tip) and across it towards the side it bends to (the object).
+    Its torque about the base is m (x_c acc_toward - y_c acc_axial), (x_c, y_c) the arc's centroid: a pull
+    along the axis straightens a bent finger (opens it), a push towards the object closes it. The torque is
+    reacted where the pressure's is, at the contact arm (RealFinger's torque balance is written in N there).
+    """
+    x, y = arc_centroid(theta_deg * _DEG)
+    return mass_kg * length_mm * (x * acc_toward_m_s2 - y * acc_axial_m_s2) / contact_arm_mm
+
+
 def contact_bend_deg(distance_mm: float, length_mm: float) -> float:
     """The bend at which a finger touches an object `distance_mm` from its flat surface (inf: out of reach)."""
     q = distance_mm / length_mm
@@ -201,7 +227,10 @@ class RealFinger:
         self.scatter = 1.0
         self.at_rest = True
         self.m_in = 0.0  # supply draw of the last step, kg/s
-        self.load_n = 0.0  # the object's load on this finger, as an opening contact force (Hand._finger_load)
+        self.theta0 = 0.0  # the bend at the start of the step (the implicit step's start)
+        self.load_n = 0.0  # the object's load on this finger, as an opening contact force (balance.share_load)
+        self.mass_kg = 0.0  # the finger's own mass (Hand, from the scene's finger_inertia)
+        self.inertia_n = 0.0  # that mass under the arm's acceleration, as an opening contact force (Hand._arm_step)
         # sensor states
         self.fsr_load = 0.0
         self.fsr_u = 0.0  # 0 = loading branch, 1 = unloading branch
@@ -258,20 +287,30 @@ class RealFinger:
         # of it relaxes with act_creep_s), so the bend creeps under constant pressure and the force
         # on a rigid object rises a little while the pressure stands still
         self.p_eff = self.hyst.update(self.p)
+        self.theta0 = self.theta
         self._bend(dt)
         self.z_creep += (self.p_free(self.theta) - self.z_creep) * self.a_creep
+
+    def rebend(self, dt: float) -> None:
+        """Solve this step's bend again from its start (the object moved within the step: Hand._balance_step)."""
+        self._bend(dt)
 
     def p_free(self, theta: float) -> float:
         """The pressure that holds `theta` in free space (inverse of theta_max (1 - exp(-P / p0)))."""
         return -self.p0 * math.log(1.0 - theta / self.th_max)
 
     def _bend(self, dt: float) -> None:
-        """Implicit step of b dtheta/dt = k_p (P_eff - P_free(theta) + c z) - F_obj(theta)."""
-        th0 = self.theta
+        """Implicit step of b dtheta/dt = k_p (P_eff - P_free(theta) + c z) - F_obj(theta) - load - inertia.
+
+        The finger's rotational inertia (I d2theta/dt2, I ~ m L^2 / 3 ~ 7e-5 kg m^2) is left out: against a
+        cup's contact stiffness it resonates near 20-25 Hz, 4x above the shake's 2.5-6 Hz (the quasi-static
+        torque is within ~7 %), and in free space it is near critically damped (ratio ~0.7-0.9 with `b`), so the
+        arm's pulses act through the quasi-static `inertia_n` (docs/decisions/0027-finger-inertia-under-shake.md)."""
+        th0 = self.theta0
         kp, b_dt, p0, thm = self.k_p, self.b / dt, self.p0, self.th_max
         pe = self.p_eff + self.creep_c * self.z_creep
         thc, ka, kb = self.th_c, self.ka, self.kb
-        load = self.load_n if thc != math.inf else 0.0
+        load = (self.load_n if thc != math.inf else 0.0) + self.inertia_n
         hi = thm * (1.0 - 1e-9)
         th = th0
         for _ in range(30):

@@ -141,6 +141,9 @@ class GraspLoop:
               preshape_pct: float = PRESHAPE_PCT) -> dict:
         ts = trial_seed(seed, obj, k)
         h = self.hand
+        for i in FINGERS:  # a fault the last grasp latched (e.g. saturation at the duty cap): cleared first, as
+            if self.logic[i].latched:  # the experiment's safe_grasp._attempt does
+                self.command(i, "reset")
         h.place(obj, trial_seed=ts)
         for i in FINGERS:
             self.command(i, "duty", duty_pct=preshape_pct)
@@ -174,7 +177,8 @@ class GraspLoop:
         out = {"object": obj, "trial": k, "trial_seed": ts, "dropped": h.dropped, "deformed": h.deformed,
                "broken": h.broken, "max_squeeze_n": h.max_squeeze, "slip_mm": h.slip_mm,
                "true_force_before_n": f_before, "est_force_n": [self.states[i].force_contact_n for i in FINGERS],
-               "slip_events_lift": [self.states[i].slip_events - e for i, e in zip(FINGERS, ev0)]}
+               "slip_events_lift": [self.states[i].slip_events - e for i, e in zip(FINGERS, ev0)],
+               "faults": {i: self.logic[i].fault for i in FINGERS if self.logic[i].latched}}
         out["success"] = not (out["dropped"] or out["deformed"] or out["broken"])
         if pol is not None:
             s = pol.summary()

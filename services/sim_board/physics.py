@@ -38,12 +38,13 @@ from softhand import sensors
 
 from . import components as C
 from .balance import share_load, solve_balance
-from .fingers import _DEG, Finger, RealFinger, contact_bend_deg, reach, reach_slope  # noqa: F401 (re-exported)
+from .fingers import _DEG, Finger, RealFinger, contact_bend_deg, inertial_closing_n, reach, reach_slope  # noqa: F401 (re-exported)
 from .scene import ObjectModel, Scene
 from .wiring import SensorWiring
 
 _TWO_PI = 2.0 * math.pi
 BALANCE_MAX_MM = 30.0  # the object never slides further than this from where it was placed
+BALANCE_PASSES = 4  # object balance <-> fingers' implicit bend, per step (Hand._balance_step)
 SCALE_RESOLUTION_KG = 0.001  # the estimation-accuracy reference: a kitchen scale reading in grams
 REST_DEG = 1.0  # a finger below this bend is at rest (between repetitions)
 
@@ -73,6 +74,12 @@ class Hand:
         self._y_mm = 0.0  # object offset towards finger 3 (placement jitter), realistic / harsh
         self._share = 1.0
         self.f1, self.f2, self.f3 = self.fingers
+        fi = scene.finger_inertia
+        self._inertia = self.real and fi.enabled and fi.torque_scale > 0.0  # the fingers' own mass shaken (0027)
+        self._inertia_scale = fi.torque_scale
+        if self.real:
+            for f in self.fingers:
+                f.mass_kg = fi.mass_kg(f.m.length_mm)
         self.steps = 0
         self.t = 0.0
         self._phase = 0.0
@@ -155,6 +162,12 @@ class Hand:
         self._pulses: list[tuple[float, float, float]] = []  # (t_start, duration, amplitude)
         self._pulse_i = 0
         self._shake_end = 0.0
+        self._tilt_tan = 0.0  # the shake's sideways component per unit of its vertical one (this trial's axis)
+        self.acc_up_m_s2 = 0.0  # the hand's acceleration now: upwards ...
+        self.acc_side_m_s2 = 0.0  # ... and sideways in the bending plane, towards finger 3
+        if self.real:
+            for f in self.fingers:
+                f.inertia_n = 0.0
 
     def action(self, action: str, height_m: float = 0.3, shake_s: float = 2.0, seed: int = 0) -> None:
         if action == "lift-shake":
@@ -181,6 +194,9 @@ class Hand:
                 up[int(rng.integers(len(up)))][2] = peak
             self._pulses = [tuple(p) for p in pulses]
             self._shake_end = arm.lift_s + shake_s
+            # the shake's axis in the bending plane, drawn after the vertical pulses (which stay as they were)
+            tilt_deg = arm.shake_tilt_max_deg * (2.0 * float(rng.random()) - 1.0)
+            self._tilt_tan = math.tan(tilt_deg * _DEG)
             if self.kind != "none" and not self.dropped and not all(f.in_contact for f in self.fingers):
                 self._drop()
         elif action == "lower":
@@ -223,6 +239,24 @@ class Hand:
             return 0.0
         self.shaking = True
         return amp * math.sin(math.pi * (t - t0) / dur)
+
+    def _arm_step(self) -> None:
+        """Advance the arm by dt: the hand's acceleration now, and the fingers' own mass under it (0027).
+
+        The fingers point down from the palm (the hand above the object, as for arm.finger_load). Hand
+        acceleration a gives the pseudo-acceleration -a: upwards a pulls along each finger's axis towards its
+        tip (opens all three alike); sideways towards finger 3 it pushes fingers 1 and 2 away from the object
+        (opens them) and finger 3 towards it (closes it). Set here, used by the fingers' next step (1 ms later).
+        """
+        self._arm_t += self.dt
+        up = self._arm_accel()
+        side = self._tilt_tan * up if self._arm_t >= self._lift_s else 0.0  # the lift is straight up
+        self.acc_up_m_s2, self.acc_side_m_s2 = up, side
+        if self._inertia:
+            sc = self._inertia_scale
+            for f, towards in zip(self.fingers, (-side, -side, side)):  # 1 and 2 bend towards +y, 3 towards -y
+                m = f.m
+                f.inertia_n = -sc * inertial_closing_n(f.mass_kg, m.length_mm, m.contact_arm_mm, f.theta, up, towards)
 
     def step(self, coil_on=None) -> None:
         """Advance one physics step (dt = 1 / physics_hz).
@@ -289,11 +323,34 @@ class Hand:
                 f.sensor_tick(share, self._rest_every * dt)
         self._objects_step()
 
-    def _balance(self) -> None:
+    def _balance_step(self) -> None:
+        """The object's balance and the fingers' bends of this step, solved together.
+
+        The fingers step with the object where it was, then the object goes to its balance at their
+        bends. On a stiff object (the eggshell, 20 N/mm: 14 N/deg at the finger) that split is not
+        enough once a side's drive nears zero (a light grasp under the shake's load): a finger that
+        would open retreats from the unmoved object by more than its indentation within the step (its
+        viscous step stiffness b / dt ~1.7 N/deg against the contact's 14), loses contact, and the
+        object's move then takes the opposite finger's indentation too: the grasp collapsed in one step
+        at 1 kHz and held at 4 and 8 kHz. So each step alternates the two, re-solving the fingers'
+        implicit bends from the step's start with the object moved (Gauss-Seidel; the move shrinks
+        ~10x per pass), until the object stops moving (docs/decisions/0027).
+        """
+        dt = self.dt
+        for _ in range(BALANCE_PASSES):
+            if not self._balance():
+                return
+            for f in self.fingers:
+                if f.th_c != math.inf:
+                    f.rebend(dt)
+        self._balance()
+
+    def _balance(self) -> bool:
         """The object slides across (towards finger 3 is +y) until F1 + F2 and F3 balance.
 
         On the table, friction mu m g holds it against a small imbalance (it slides until the
-        imbalance is down to mu m g); lifted, nothing does. The object is light (a few grams
+        imbalance is down to mu m g); lifted, nothing does, and the imbalance is what accelerates it
+        sideways with the hand (m a_side, towards finger 3 positive). The object is light (a few grams
         between contacts of up to ~60 N/mm: its own resonance is far above the 1 kHz step), so
         it is quasi-static: each step it moves to where the forces balance with the fingers'
         bends as they are, found by a bracketed Newton search (the imbalance falls monotonically
@@ -303,20 +360,23 @@ class Hand:
         """
         f1, f2, f3 = self.f1, self.f2, self.f3
         if not (f1.in_contact or f2.in_contact or f3.in_contact):
-            return
+            return False
         y0 = self._y_mm
         net = f1.force + f2.force - f3.force
         hold = 0.0 if self.lifted else self.mu * self.mass * self.scene.arm.g_m_s2
-        if -hold <= net <= hold:
-            return
-        goal = hold if net > 0.0 else -hold
+        # lifted, the object goes along sideways with the hand: the fingers push it with m a_side (0027)
+        centre = self.mass * self.acc_side_m_s2 if self.lifted else 0.0
+        if centre - hold <= net <= centre + hold:
+            return False
+        goal = centre + hold if net > centre + hold else centre - hold
         y = solve_balance(self._net_at, y0, goal, BALANCE_MAX_MM)
-        if y == y0:
-            return
+        if abs(y - y0) < 1e-9:
+            return False
         self._y_mm = y
         f3.shift(y)
         f1.shift(-y)
         f2.shift(-y)
+        return True
 
     def _net_at(self, y_mm: float) -> tuple[float, float]:
         """(F1 + F2 - F3, its derivative per mm) with the object at y_mm and the bends as they are."""
@@ -328,13 +388,12 @@ class Hand:
     def _objects_step(self) -> None:
         """Squeeze, yield and break, lift, shake and slip (the same for every profile)."""
         f1, f2, f3 = self.f1, self.f2, self.f3
+        if self.lifted:
+            self._arm_step()
         if self.om is None or self.dropped:
-            if self.lifted:
-                self._arm_t += self.dt
-                self._arm_accel()
             return
         if self.real and self.om.movable:
-            self._balance()
+            self._balance_step()
         a, b, c = f1.force, f2.force, f3.force
         sq = a + b if a + b > c else c
         if sq > self.max_squeeze:
@@ -346,8 +405,7 @@ class Hand:
                 for f in self.fingers:  # the shell gives way: nothing left to press on
                     f.clear_contact()
         if self.lifted:
-            self._arm_t += self.dt
-            acc = self._arm_accel()
+            acc = self.acc_up_m_s2
             if not (f1.in_contact and f2.in_contact and f3.in_contact):
                 self._drop()
                 return

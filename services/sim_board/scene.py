@@ -160,6 +160,32 @@ class ArmModel:
     # realistic / harsh: the load the pads carry by friction opens the fingers (the hand above the object,
     # fingers pointing down); false: the load acts on the slip only (docs/sim.md "Inertial load on the fingers")
     finger_load: bool = _f(True)
+    # realistic / harsh: each trial's shake runs along one axis in the fingers' bending plane, tilted from the
+    # vertical by U(-max, +max): its sideways component is tan(tilt) x the vertical pulses above, which stay as
+    # they are (docs/decisions/0027-finger-inertia-under-shake.md); 0: a vertical shake only
+    shake_tilt_max_deg: float = _f(45.0, 0.0, 80.0)
+
+
+@dataclass
+class FingerInertiaModel:
+    """The fingers' own mass shaken by the arm (realistic / harsh; docs/decisions/0027-finger-inertia-under-shake.md).
+
+    Each finger is a uniform silicone arc (constant curvature) of its length, mass density x section x
+    length + extra, pointing down from the palm. The hand's acceleration puts the opposite pseudo-force on
+    that mass at its centroid; its torque about the finger's base enters the torque balance as a contact
+    force at the contact arm (opening or closing). Only the arm's accelerations count: the fingers' static
+    weight is taken as part of the free-bend curve (a [guess] measured in the hand's working pose).
+    """
+
+    enabled: bool = _f(True)
+    density_g_cm3: float = _f(1.10, 0.1, 20.0)  # cured silicone
+    section_mm2: float = _f(230.0, 1.0, 1e4)  # silicone in the finger's cross-section (outer less the chamber)
+    extra_g: float = _f(2.0, 0.0, 1000.0)  # inextensible fabric layer, fibre winding, sensors, glue
+    torque_scale: float = _f(1.0, 0.0, 10.0)  # the nuisance's size: harsh doubles it
+
+    def mass_kg(self, length_mm: float) -> float:
+        """One finger's mass (kg) from its length: density x section x length + extra."""
+        return (self.density_g_cm3 * self.section_mm2 * length_mm * 1e-3 + self.extra_g) * 1e-3
 
 
 @dataclass
@@ -177,6 +203,7 @@ class Scene:
     arm: ArmModel = field(default_factory=ArmModel)
     sim: SimModel = field(default_factory=SimModel)
     supply: SupplyModel = field(default_factory=SupplyModel)
+    finger_inertia: FingerInertiaModel = field(default_factory=FingerInertiaModel)
     source: str = ""
     profile: str = DEFAULT_PROFILE
 
@@ -250,6 +277,7 @@ def apply_profile(scene: Scene, profile: str) -> Scene:
         for om in out.objects.values():
             _double(om, OBJECT_NUISANCE, OBJECT_SPREAD)
         out.supply.pump_free_flow_l_min /= 2.0  # twice the supply droop
+        out.finger_inertia.torque_scale *= 2.0  # twice the fingers' inertial torque under the arm's pulses
     return out
 
 
