@@ -177,15 +177,40 @@ def test_ideal_profile_is_unchanged_by_the_finger_inertia():
         h.place("paper-cup", trial_seed=5)
         h.set_duty([55.0, 55.0, 60.0])
         h.run(1.5)
-        h.action("lift-shake", 0.3, 1.0, seed=4)
+        h.action("lift-shake", 0.3, 1.0, seed=3)  # peaks +25.5 / -19.1 m/s^2
         out = []
         for _ in range(100):
             h.run(0.02)
             out.append((h.sensor_adc(), tuple(f.force for f in h.fingers), h.dropped, h.slip_mm))
+        assert 0.0 < h.slip_mm
         return out
     ideal = load_scene(profile="ideal")
+    objs = dict(ideal.objects)
+    objs["paper-cup"] = replace(objs["paper-cup"], friction=0.02)  # slips at the shake's peaks: any change shows
+    ideal = replace(ideal, objects=objs)
     off = replace(ideal, finger_inertia=replace(ideal.finger_inertia, enabled=False),
                   arm=replace(ideal.arm, shake_tilt_max_deg=0.0))
     big = replace(ideal, finger_inertia=replace(ideal.finger_inertia, torque_scale=5.0),
                   arm=replace(ideal.arm, shake_tilt_max_deg=80.0))
     assert trace(ideal) == trace(off) == trace(big)
+
+
+@pytest.mark.extended  # two calibrations and grasps in one process, one at 4 kHz: ~10 s quiet
+@pytest.mark.timeout(300)
+def test_a_light_eggshell_grasp_under_the_shake_does_not_depend_on_the_step():
+    """The eggshell (20 N/mm) at the 0.5 N set-point, in one process with the estimator and controllers: the
+    outcome and the slip are the same at 1 kHz and at 4 kHz. With the object's balance split from the fingers'
+    step (no Hand._balance_step passes) the grasp collapsed in one 1 ms step (contact lost, slip 0) and held
+    at 4 and 8 kHz."""
+    from softhand_services.sim_board.grasp_loop import GraspLoop
+
+    out = {}
+    for hz in (1000.0, 4000.0):
+        lp = GraspLoop(seed=1)
+        lp.hand = Hand(lp.scene, lp.cfg.fingers, seed=1, physics_hz=hz)
+        lp.calibrate(ramps=3)
+        out[hz] = lp.trial("eggshell", 1, seed=1, fixed_n=0.5)
+    a, b = out[1000.0], out[4000.0]
+    assert a["dropped"] == b["dropped"], (a, b)
+    assert a["slip_mm"] == pytest.approx(b["slip_mm"], abs=1.0)
+    assert a["max_squeeze_n"] == pytest.approx(b["max_squeeze_n"], abs=0.05)
