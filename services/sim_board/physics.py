@@ -44,7 +44,8 @@ from .wiring import SensorWiring
 
 _TWO_PI = 2.0 * math.pi
 BALANCE_MAX_MM = 30.0  # the object never slides further than this from where it was placed
-BALANCE_PASSES = 4  # object balance <-> fingers' implicit bend, per step (Hand._balance_step)
+BALANCE_PASSES = 4  # object balance <-> fingers' implicit bend, per step (Hand._balance_step) ...
+BALANCE_TOL_MM = 1e-5  # ... until the object moves less than this (0.2 mN on the eggshell's 20 N/mm)
 SCALE_RESOLUTION_KG = 0.001  # the estimation-accuracy reference: a kitchen scale reading in grams
 REST_DEG = 1.0  # a finger below this bend is at rest (between repetitions)
 
@@ -338,14 +339,14 @@ class Hand:
         """
         dt = self.dt
         for _ in range(BALANCE_PASSES):
-            if not self._balance():
+            if self._balance() < BALANCE_TOL_MM:
                 return
             for f in self.fingers:
                 if f.th_c != math.inf:
                     f.rebend(dt)
         self._balance()
 
-    def _balance(self) -> bool:
+    def _balance(self) -> float:
         """The object slides across (towards finger 3 is +y) until F1 + F2 and F3 balance.
 
         On the table, friction mu m g holds it against a small imbalance (it slides until the
@@ -356,27 +357,27 @@ class Hand:
         bends as they are, found by a bracketed Newton search (the imbalance falls monotonically
         with y). The first version moved it a fixed tenth of a 0.3 N/mm guess each step: on a
         stiff object (the eggshell, 20 N/mm) that step overshoots and diverges once the table's
-        friction is gone (docs/sim.md, "Object balance").
+        friction is gone (docs/sim.md, "Object balance"). Returns how far it moved (mm).
         """
         f1, f2, f3 = self.f1, self.f2, self.f3
         if not (f1.in_contact or f2.in_contact or f3.in_contact):
-            return False
+            return 0.0
         y0 = self._y_mm
         net = f1.force + f2.force - f3.force
         hold = 0.0 if self.lifted else self.mu * self.mass * self.scene.arm.g_m_s2
         # lifted, the object goes along sideways with the hand: the fingers push it with m a_side (0027)
         centre = self.mass * self.acc_side_m_s2 if self.lifted else 0.0
         if centre - hold <= net <= centre + hold:
-            return False
+            return 0.0
         goal = centre + hold if net > centre + hold else centre - hold
         y = solve_balance(self._net_at, y0, goal, BALANCE_MAX_MM)
-        if abs(y - y0) < 1e-9:
-            return False
+        if y == y0:
+            return 0.0
         self._y_mm = y
         f3.shift(y)
         f1.shift(-y)
         f2.shift(-y)
-        return True
+        return abs(y - y0)
 
     def _net_at(self, y_mm: float) -> tuple[float, float]:
         """(F1 + F2 - F3, its derivative per mm) with the object at y_mm and the bends as they are."""
