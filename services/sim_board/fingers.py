@@ -292,7 +292,7 @@ class RealFinger:
         self.z_creep += (self.p_free(self.theta) - self.z_creep) * self.a_creep
 
     def rebend(self, dt: float) -> None:
-        """Solve this step's bend again from its start (the object moved within the step: Hand._balance_step)."""
+        """Solve this step's bend again from its start (the object moved within the step: balance.balance_step)."""
         self._bend(dt)
 
     def p_free(self, theta: float) -> float:

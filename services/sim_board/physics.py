@@ -37,15 +37,12 @@ import numpy as np
 from softhand import sensors
 
 from . import components as C
-from .balance import share_load, solve_balance
+from .balance import BALANCE_MAX_MM, balance_step, share_load, solve_balance  # noqa: F401 (re-exported)
 from .fingers import _DEG, Finger, RealFinger, contact_bend_deg, inertial_closing_n, reach, reach_slope  # noqa: F401 (re-exported)
 from .scene import ObjectModel, Scene
 from .wiring import SensorWiring
 
 _TWO_PI = 2.0 * math.pi
-BALANCE_MAX_MM = 30.0  # the object never slides further than this from where it was placed
-BALANCE_PASSES = 4  # object balance <-> fingers' implicit bend, per step (Hand._balance_step) ...
-BALANCE_TOL_MM = 1e-5  # ... until the object moves less than this (0.2 mN on the eggshell's 20 N/mm)
 SCALE_RESOLUTION_KG = 0.001  # the estimation-accuracy reference: a kitchen scale reading in grams
 REST_DEG = 1.0  # a finger below this bend is at rest (between repetitions)
 
@@ -324,68 +321,6 @@ class Hand:
                 f.sensor_tick(share, self._rest_every * dt)
         self._objects_step()
 
-    def _balance_step(self) -> None:
-        """The object's balance and the fingers' bends of this step, solved together.
-
-        The fingers step with the object where it was, then the object goes to its balance at their
-        bends. On a stiff object (the eggshell, 20 N/mm: 14 N/deg at the finger) that split is not
-        enough once a side's drive nears zero (a light grasp under the shake's load): a finger that
-        would open retreats from the unmoved object by more than its indentation within the step (its
-        viscous step stiffness b / dt ~1.7 N/deg against the contact's 14), loses contact, and the
-        object's move then takes the opposite finger's indentation too: the grasp collapsed in one step
-        at 1 kHz and held at 4 and 8 kHz. So each step alternates the two, re-solving the fingers'
-        implicit bends from the step's start with the object moved (Gauss-Seidel; the move shrinks
-        ~10x per pass), until the object stops moving (docs/decisions/0027).
-        """
-        dt = self.dt
-        for _ in range(BALANCE_PASSES):
-            if self._balance() < BALANCE_TOL_MM:
-                return
-            for f in self.fingers:
-                if f.th_c != math.inf:
-                    f.rebend(dt)
-        self._balance()
-
-    def _balance(self) -> float:
-        """The object slides across (towards finger 3 is +y) until F1 + F2 and F3 balance.
-
-        On the table, friction mu m g holds it against a small imbalance (it slides until the
-        imbalance is down to mu m g); lifted, nothing does, and the imbalance is what accelerates it
-        sideways with the hand (m a_side, towards finger 3 positive). The object is light (a few grams
-        between contacts of up to ~60 N/mm: its own resonance is far above the 1 kHz step), so
-        it is quasi-static: each step it moves to where the forces balance with the fingers'
-        bends as they are, found by a bracketed Newton search (the imbalance falls monotonically
-        with y). The first version moved it a fixed tenth of a 0.3 N/mm guess each step: on a
-        stiff object (the eggshell, 20 N/mm) that step overshoots and diverges once the table's
-        friction is gone (docs/sim.md, "Object balance"). Returns how far it moved (mm).
-        """
-        f1, f2, f3 = self.f1, self.f2, self.f3
-        if not (f1.in_contact or f2.in_contact or f3.in_contact):
-            return 0.0
-        y0 = self._y_mm
-        net = f1.force + f2.force - f3.force
-        hold = 0.0 if self.lifted else self.mu * self.mass * self.scene.arm.g_m_s2
-        # lifted, the object goes along sideways with the hand: the fingers push it with m a_side (0027)
-        centre = self.mass * self.acc_side_m_s2 if self.lifted else 0.0
-        if centre - hold <= net <= centre + hold:
-            return 0.0
-        goal = centre + hold if net > centre + hold else centre - hold
-        y = solve_balance(self._net_at, y0, goal, BALANCE_MAX_MM)
-        if y == y0:
-            return 0.0
-        self._y_mm = y
-        f3.shift(y)
-        f1.shift(-y)
-        f2.shift(-y)
-        return abs(y - y0)
-
-    def _net_at(self, y_mm: float) -> tuple[float, float]:
-        """(F1 + F2 - F3, its derivative per mm) with the object at y_mm and the bends as they are."""
-        a, da = self.f1.force_at(-y_mm)
-        b, db = self.f2.force_at(-y_mm)
-        c, dc = self.f3.force_at(y_mm)
-        return a + b - c, -da - db - dc
-
     def _objects_step(self) -> None:
         """Squeeze, yield and break, lift, shake and slip (the same for every profile)."""
         f1, f2, f3 = self.f1, self.f2, self.f3
@@ -393,8 +328,10 @@ class Hand:
             self._arm_step()
         if self.om is None or self.dropped:
             return
-        if self.real and self.om.movable:
-            self._balance_step()
+        if self.real and self.om.movable:  # on the table its friction holds it; lifted, it goes along sideways
+            hold = 0.0 if self.lifted else self.mu * self.mass * self.scene.arm.g_m_s2  # with the hand (0027)
+            centre = self.mass * self.acc_side_m_s2 if self.lifted else 0.0
+            self._y_mm = balance_step(self.fingers, self._y_mm, centre, hold, self.dt)
         a, b, c = f1.force, f2.force, f3.force
         sq = a + b if a + b > c else c
         if sq > self.max_squeeze:

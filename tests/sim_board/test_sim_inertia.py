@@ -182,7 +182,7 @@ def test_ideal_profile_is_unchanged_by_the_finger_inertia():
         for _ in range(100):
             h.run(0.02)
             out.append((h.sensor_adc(), tuple(f.force for f in h.fingers), h.dropped, h.slip_mm))
-        assert 0.0 < h.slip_mm
+        assert h.slip_mm > 0.0
         return out
     ideal = load_scene(profile="ideal")
     objs = dict(ideal.objects)
@@ -200,7 +200,7 @@ def test_ideal_profile_is_unchanged_by_the_finger_inertia():
 def test_a_light_eggshell_grasp_under_the_shake_does_not_depend_on_the_step():
     """The eggshell (20 N/mm) at the 0.5 N set-point, in one process with the estimator and controllers: the
     outcome and the slip are the same at 1 kHz and at 4 kHz. With the object's balance split from the fingers'
-    step (no Hand._balance_step passes) the grasp collapsed in one 1 ms step (contact lost, slip 0) and held
+    step (no balance.balance_step passes) the grasp collapsed in one 1 ms step (contact lost, slip 0) and held
     at 4 and 8 kHz."""
     from softhand_services.sim_board.grasp_loop import GraspLoop
 
