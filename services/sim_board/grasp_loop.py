@@ -160,6 +160,9 @@ class GraspLoop:
               preshape_pct: float = PRESHAPE_PCT) -> dict:
         ts = trial_seed(seed, obj, k)
         h = self.hand
+        for i in FINGERS:  # a fault the last grasp latched (e.g. saturation at the duty cap): cleared first, as
+            if self.logic[i].latched:  # the experiment's safe_grasp._attempt does
+                self.command(i, "reset")
         h.place(obj, trial_seed=ts)
         for i in FINGERS:
             self.command(i, "duty", duty_pct=preshape_pct)
@@ -211,7 +214,8 @@ class GraspLoop:
                "true_force_before_n": f_before, "est_force_before_n": est_before,
                "true_force_min_lift_n": f_min, "dropped_after_s": lost[0] if lost else None,
                "est_force_n": [self.states[i].force_contact_n for i in FINGERS],
-               "slip_events_lift": [self.states[i].slip_events - e for i, e in zip(FINGERS, ev0)]}
+               "slip_events_lift": [self.states[i].slip_events - e for i, e in zip(FINGERS, ev0)],
+               "faults": {i: self.logic[i].fault for i in FINGERS if self.logic[i].latched}}
         out["success"] = not (out["dropped"] or out["deformed"] or out["broken"])
         if pol is not None:
             s = pol.summary()
