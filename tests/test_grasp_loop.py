@@ -63,7 +63,7 @@ def test_a_fixed_grasp_of_the_eggshell_balances_and_holds(loop):
 
 
 def test_a_side_finger_that_reads_high_presses_harder_with_its_floor():
-    """Finger 2 reads 50 % high in contact (as the full run's uncorrected finger 2 read high, decision 0024's
+    """Finger 2 reads twice its force in contact (as the full run's uncorrected finger 2 read high, decision 0024's
     revision) and its calibration says so (held_out_rms_n): with its own floor it presses the eggshell
     harder in truth before the lift, within the hand's limit; without it, it barely touches."""
     import dataclasses
@@ -71,7 +71,7 @@ def test_a_side_finger_that_reads_high_presses_harder_with_its_floor():
 
     lp = G.GraspLoop(seed=2)
     lp.calibrate(ramps=3)
-    hi = dataclasses.replace(lp.models[2], gain=1.5, held_out_rms_n=0.2 / math.sqrt(2.0))
+    hi = dataclasses.replace(lp.models[2], gain=2.0, held_out_rms_n=0.3 / math.sqrt(2.0))
     lp.models[2] = hi
     lp.est.set_model(2, hi, now=True)
     lp.policy_over = {"finger_floor_n": (0.0, 0.0, 0.0)}
@@ -79,7 +79,7 @@ def test_a_side_finger_that_reads_high_presses_harder_with_its_floor():
     lp.policy_over = {}
     r = lp.trial("eggshell", 0, seed=2)
     t = r["final_targets_n"]
-    assert t[2] >= 0.075 + 0.2 - 1e-6 and t[3] == pytest.approx(t[1] + t[2], abs=1e-3), r
+    assert t[2] >= 0.075 + 0.3 - 1e-6 and t[3] == pytest.approx(t[1] + t[2], abs=1e-3), r
     assert t[3] <= lp.cfg.limits.max_target_n
     f2, f2_bare = r["true_force_before_n"][1], bare["true_force_before_n"][1]
-    assert f2 > 0.1 and f2 > f2_bare + 0.03, (r, bare)
+    assert f2 > 0.15 and f2 > f2_bare + 0.08, (r, bare)
