@@ -136,6 +136,10 @@ def test_policy_both_runs_the_adaptive_grasp_on_the_same_cups(tmp_path, runtime_
     tr = m["adaptive_trials"]
     assert [t["trial"] for t in tr] == [0, 1] and all(t["phase"] == "hold" for t in tr)
     assert all(t["limit_n"] <= t["params"]["cap_n"] for t in tr)
+    # every finger's final set-point (finger floors included) within the hand's limit, finger 3 the sum
+    assert all(max(t["final_targets_n"].values()) <= t["params"]["cap_n"] for t in tr)
+    assert all(t["final_targets_n"]["3"] == pytest.approx(t["final_targets_n"]["1"] + t["final_targets_n"]["2"],
+                                                            abs=1e-3) for t in tr)
     with open(out / "trials.csv") as f:
         rows = list(csv.DictReader(f))
     ad = [x for x in rows if x["controller"] == "adaptive"]
