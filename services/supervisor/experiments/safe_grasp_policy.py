@@ -99,7 +99,9 @@ def adaptive_md(m: dict) -> list[str]:
     L = ["## Adaptive grasp (softhand.policy, one command for every object)", "",
          f"{m['adaptive'][0]['trials']} grasps per object. Touch at the floor force, the object's stiffness from "
          "bend against force since the first contact, start at half the force that would indent it by "
-         f"{POLICY_INDENT_TEXT}, raise on each slip event (bounded by that force and the hand's limit). "
+         f"{POLICY_INDENT_TEXT}, each side finger at least at its own floor (its touch plus the in-contact error "
+         "of its calibration's scale series) and finger 3 at their sum, raise on each slip event (bounded by "
+         "that force and the hand's limit). "
          "Same trial seeds (the same cups) and outcome rules as the fixed set-points. Brackets: 95 % Wilson "
          "interval.", "", AT.adaptive_markdown(m["adaptive"]), ""]
     if m.get("adaptive_versus"):
