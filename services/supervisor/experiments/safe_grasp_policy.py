@@ -45,18 +45,18 @@ class _PolicyDriver:
 
 
 def adaptive_params(sup, o: dict):
-    """PolicyParams from the hand config and this run's calibration (residual std per finger)."""
+    """PolicyParams from the hand config and this run's calibration (per finger: the residual std and the
+    in-contact error of the scale series, softhand.policy.contact_error_n)."""
+    from softhand.fitting import load_model
     from softhand.policy import PolicyParams
 
-    res = {}
+    models = {}
     for i in FINGERS:
         try:
-            from softhand.fitting import load_model
-
-            res[i] = float(load_model(sup.cfg.calibration_path(i), i).residual_std_n)
-        except Exception:  # no model file: PolicyParams' default residual
-            pass
-    return PolicyParams.from_config(sup.cfg, res)
+            models[i] = load_model(sup.cfg.calibration_path(i), i)
+        except Exception:  # no model file: PolicyParams' default residual, no finger floor
+            models[i] = None
+    return PolicyParams.from_models(sup.cfg, models)
 
 
 def grasp_adaptive(sup, o: dict):
@@ -99,7 +99,9 @@ def adaptive_md(m: dict) -> list[str]:
     L = ["## Adaptive grasp (softhand.policy, one command for every object)", "",
          f"{m['adaptive'][0]['trials']} grasps per object. Touch at the floor force, the object's stiffness from "
          "bend against force since the first contact, start at half the force that would indent it by "
-         f"{POLICY_INDENT_TEXT}, raise on each slip event (bounded by that force and the hand's limit). "
+         f"{POLICY_INDENT_TEXT}, each side finger at least at its own floor (its touch plus the in-contact error "
+         "of its calibration's scale series) and finger 3 at their sum, raise on each slip event (bounded by "
+         "that force and the hand's limit). "
          "Same trial seeds (the same cups) and outcome rules as the fixed set-points. Brackets: 95 % Wilson "
          "interval.", "", AT.adaptive_markdown(m["adaptive"]), ""]
     if m.get("adaptive_versus"):
