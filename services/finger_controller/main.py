@@ -70,6 +70,7 @@ class FingerController:
         self.steps = 0
         self.last_pub = -1e9
         self.last_step = -1e9
+        self.last_state_step = -1e9  # state drive: the last step a state drove (the watchdog's own steps aside)
         self._ctl_key: tuple | None = None  # what the last FingerControl said (mode, contact, fault, ...)
         self._ctl_t = -1e9
         self.latency_ms: deque[float] = deque(maxlen=STATS_WINDOW)  # sensor frame t_ns -> duty t_pub_ns
@@ -104,6 +105,7 @@ class FingerController:
             if self.closing:
                 return
             now = time.monotonic()
+            self.last_state_step = now
             self._publish(self.logic.step(now, st), now)
 
     def _on_state_store(self, st: FingerState) -> None:
@@ -182,8 +184,8 @@ class FingerController:
                 st = self.sub_state.try_recv()  # bad payloads counted and skipped by the ring
             elif self.drive == Drive.TICK_CB:
                 st, self._newest = self._newest, None
-            elif now - self.last_step < self.loop.period * 1.5 and not self._stale_due(now):
-                return  # states are flowing: they drive the steps
+            elif now - self.last_state_step < self.loop.period * 1.5 and not self._stale_due(now):
+                return  # states are flowing: they drive the steps (the watchdog's own steps do not count)
             before = (self.logic.duty_pct, self.logic.mode, self.logic.fault)
             out = self.logic.step(now, st)
             changed = (out.duty_pct, out.mode, out.fault) != before or out.event

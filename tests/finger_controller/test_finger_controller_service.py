@@ -116,11 +116,24 @@ def test_stale_state_vents_within_100ms_plus_one_step(ctl):
     print(f"stale vent {dt_ms:.1f} ms after the last state")
     assert dt_ms <= 100 + step_ms + 15, dt_ms  # + bus/scheduling slack
     assert dt_ms >= 95
+    # the vent step's FingerControl is put right after its duty: wait for it, do not race it
+    wait_until(lambda: b.controls()[-1].fault == "stale-state", 2, what="the vent's control")
     c = b.controls()[-1]
     assert c.fault == "stale-state" and c.mode == "idle" and c.stale_vents == 1
     start_fresh(b, 3, 0.5)  # fresh state clears the fault; mode stays idle
     wait_until(lambda: b.controls()[-1].fault == "", 2, what="stale cleared")
     assert b.last_duty().duty_pct == 0.0 and b.controls()[-1].mode == "idle"
+    # no state any more: the watchdog (state drive: at the keep-alive's 20 Hz, docs/decisions/0029) keeps the
+    # vented duty flowing to board-io at every tick, well inside board-io's 200 ms stale rule
+    time.sleep(0.25)
+    with b.lock:
+        t0 = b.duty[-1][0]
+    time.sleep(0.6)
+    with b.lock:
+        ts = [t0] + [t for t, m in b.duty if t > t0 and m.duty_pct == 0.0]
+    gaps = [b_ - a for a, b_ in zip(ts, ts[1:])]
+    print(f"keep-alive duties with no state: {len(gaps)} in 0.6 s, longest gap {max(gaps) * 1e3:.0f} ms")
+    assert len(gaps) >= 9 and max(gaps) < 0.2, gaps
 
 
 def test_hard_limit_latches_until_reset(ctl):
