@@ -19,9 +19,9 @@ pytestmark = pytest.mark.timeout(30)
 
 
 def _listen_after(port: int, delay_s: float) -> list[str]:
-    code = ("import socket, time; time.sleep(%r); s = socket.socket(); "
-            "s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1); s.bind(('127.0.0.1', %d)); s.listen(); "
-            "time.sleep(30)") % (delay_s, port)
+    code = (f"import socket, time; time.sleep({delay_s!r}); s = socket.socket(); "
+            f"s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1); s.bind(('127.0.0.1', {port:d})); s.listen(); "
+            "time.sleep(30)")
     return [sys.executable, "-c", code]
 
 

@@ -151,13 +151,14 @@ def test_the_estimator_publishes_slip_on_the_finger_state():
 
 
 def _reference_window_stats(h, force_n):
-    """The detector's window statistics as first written (list per quantity, `_slope`): the reference the
+    """The detector's window statistics as first written (a list per quantity): the reference the
     two-pass version must match to the bit."""
-    from softhand.slip import _slope
-
     ts = [x[0] for x in h]
     fs = [x[1] for x in h]
-    rate = -_slope(ts, fs)
+    n = len(ts)
+    mt, my = sum(ts) / n, sum(fs) / n
+    sxx = sum((a - mt) ** 2 for a in ts)
+    rate = -(sum((a - mt) * (b - my) for a, b in zip(ts, fs)) / sxx if sxx > 0.0 else 0.0)
     drop = max(fs) - force_n
     half = len(h) // 2
     hl = list(h)
@@ -175,7 +176,7 @@ def test_window_stats_match_the_reference_to_the_bit_at_every_rate():
     over random windows of 4-101 samples (60 Hz to 1 kHz), noisy forces, NaN pressures and equal times."""
     from collections import deque
 
-    from softhand.slip import _window_stats
+    from softhand.slip import window_stats
 
     rng = random.Random(18)
     checked = 0
@@ -188,7 +189,7 @@ def test_window_stats_match_the_reference_to_the_bit_at_every_rate():
             p_kpa = math.nan if rng.random() < 0.02 else rng.uniform(-200.0, 1000.0)
             h.append((t0 + j * dt, rng.gauss(1.0, 0.3), rng.uniform(-10.0, 120.0), p_kpa))
         f_now = rng.gauss(1.0, 0.3)
-        got, want = _window_stats(h, f_now), _reference_window_stats(h, f_now)
+        got, want = window_stats(h, f_now), _reference_window_stats(h, f_now)
         for g, w in zip(got, want):
             assert (math.isnan(g) and math.isnan(w)) or (g == w and math.copysign(1, g) == math.copysign(1, w)), \
                 (k, n, got, want)

@@ -186,18 +186,17 @@ class TypedPublisher(Generic[M]):
             else:  # inside a chain of direct calls: after it, in put order
                 pending.append((self, data, si))
             return
-        outer = pending is None
-        if outer:
-            chain.pending = pending = []
-        pending.append((self, data, si))  # before whatever its subscribers put: the bus sees causal order
-        if outer:
-            try:
-                self._deliver(data, si)
-            finally:
-                chain.pending = None
-                _flush(pending)
-        else:
+        if pending is not None:  # a put inside a chain: its bus copy before whatever its subscribers put
+            pending.append((self, data, si))
             self._deliver(data, si)
+            return
+        mine: list = [(self, data, si)]  # the outermost put of a chain: the bus sees causal order after it
+        chain.pending = mine
+        try:
+            self._deliver(data, si)
+        finally:
+            chain.pending = None
+            _flush(mine)
 
     def _deliver(self, data, si) -> None:
         sample = LocalSample(self.key, bytes(data), si)

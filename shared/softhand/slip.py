@@ -64,21 +64,11 @@ class SlipOut:
     events: int
 
 
-def _slope(t: list[float], y: list[float]) -> float:
-    n = len(t)
-    mt = sum(t) / n
-    my = sum(y) / n
-    sxx = sum((a - mt) ** 2 for a in t)
-    if sxx <= 0.0:
-        return 0.0
-    return sum((a - mt) * (b - my) for a, b in zip(t, y)) / sxx
-
-
-def _window_stats(h, force_n: float) -> tuple[float, float, float, float]:
+def window_stats(h, force_n: float) -> tuple[float, float, float, float]:
     """(rate, drop, dp, moved) of the window `h` of (t, force, bend, pressure), in two passes and no copies: the
     estimator runs this per finger per frame over 6 samples at 60 Hz and 100 at 1 kHz (the list-building
-    version took 15-50 µs a call, a third of hand-core's frame at 1 kHz). The same sums in the same order
-    as `_slope` and the half-window means, so the same results to the bit (tests/test_slip.py).
+    version took 15-50 µs a call, a third of hand-core's frame at 1 kHz). The same sums in the same order as
+    that version's least squares and half-window means, so the same results to the bit (tests/test_slip.py).
 
     rate: the force's least-squares drop rate (N/s); drop: from the window's peak to `force_n`; dp: the
     pressure's change from the mean of the first two samples to the mean of the last two (nan if any is
@@ -87,8 +77,7 @@ def _window_stats(h, force_n: float) -> tuple[float, float, float, float]:
     half = n // 2
     st = sf = ba = bb = 0.0
     fmax = -math.inf
-    k = 0
-    for t, f, b, _ in h:
+    for k, (t, f, b, _) in enumerate(h):
         st += t
         sf += f
         if f > fmax:
@@ -97,7 +86,6 @@ def _window_stats(h, force_n: float) -> tuple[float, float, float, float]:
             ba += b
         else:
             bb += b
-        k += 1
     mt, my = st / n, sf / n
     sxx = sxy = 0.0
     for t, f, _, _ in h:
@@ -142,7 +130,7 @@ class SlipDetector:
         rate = 0.0
         hit = False
         if contact and len(h) >= p.min_samples and t_s - h[0][0] >= 0.5 * p.window_s:
-            rate, drop, dp, moved = _window_stats(h, force_n)
+            rate, drop, dp, moved = window_stats(h, force_n)
             fast_drop = drop > p.drop_n and rate > p.drop_n / p.window_s
             # the force fell while the pressure did not (a vent or a lower set-point lowers the pressure first);
             # the bend moved while the pressure stood still
