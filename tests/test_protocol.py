@@ -292,3 +292,41 @@ def test_valid_crc_wrong_length_streams(idx):
     dec = p.FrameDecoder(N)
     assert dec.feed(stream + VALID[0]) == [(0, MESSAGES[0])]
     assert dec.counters.frames_bad == len(idx)
+
+
+def _cobs_encode_bytewise(data: bytes) -> bytes:
+    """COBS as first written (byte by byte): the reference the block-wise encoder must match."""
+    out = bytearray(b"\x00")
+    code_idx, code = 0, 1
+    for b in data:
+        if b == 0:
+            out[code_idx] = code
+            code_idx = len(out)
+            out.append(0)
+            code = 1
+        else:
+            out.append(b)
+            code += 1
+            if code == 0xFF:
+                out[code_idx] = code
+                code_idx = len(out)
+                out.append(0)
+                code = 1
+    out[code_idx] = code
+    return bytes(out)
+
+
+def test_cobs_encode_gives_the_bytewise_encoders_bytes_and_round_trips():
+    import random
+
+    rng = random.Random(18)
+    cases = [b"", b"\x00", b"\x00\x00", b"\x01" * 253, b"\x01" * 254, b"\x01" * 255, b"\x01" * 254 + b"\x00",
+             b"\x00" + b"\x02" * 508 + b"\x00", bytes(range(256)) * 3]
+    for _ in range(2000):
+        n = rng.choice([rng.randint(0, 40), rng.randint(240, 800)])
+        zeros = rng.choice([0.0, 0.01, 0.3])
+        cases.append(bytes(0 if rng.random() < zeros else rng.randint(1, 255) for _ in range(n)))
+    for data in cases:
+        enc = p.cobs_encode(data)
+        assert enc == _cobs_encode_bytewise(data), data[:20]
+        assert 0 not in enc and p.cobs_decode(enc) == data

@@ -56,25 +56,20 @@ def crc16(data: bytes) -> int:
 
 
 def cobs_encode(data: bytes) -> bytes:
-    """Consistent Overhead Byte Stuffing: the output holds no 0x00 byte."""
-    out = bytearray(b"\x00")
-    code_idx = 0
-    code = 1
-    for b in data:
-        if b == 0:
-            out[code_idx] = code
-            code_idx = len(out)
-            out.append(0)
-            code = 1
-        else:
-            out.append(b)
-            code += 1
-            if code == 0xFF:
-                out[code_idx] = code
-                code_idx = len(out)
-                out.append(0)
-                code = 1
-    out[code_idx] = code
+    """Consistent Overhead Byte Stuffing: the output holds no 0x00 byte.
+
+    Block by block (`bytes.split` at the zeros) rather than byte by byte: board-io encodes three DUTY
+    frames per sensor frame and the sim-board one SENSORS frame (4 -> ~1 µs a frame). The bytes are those
+    of the byte loop it replaced, a full 254-byte block followed by an empty one included
+    (tests/test_protocol.py)."""
+    out = bytearray()
+    for block in data.split(b"\x00"):
+        while len(block) >= 0xFE:
+            out.append(0xFF)
+            out += block[:0xFE]
+            block = block[0xFE:]
+        out.append(len(block) + 1)
+        out += block
     return bytes(out)
 
 
