@@ -251,6 +251,20 @@ def encode_frame(msg: Message, seq: int) -> bytes:
     return cobs_encode(raw) + b"\x00"
 
 
+_LAYOUTS: dict[int, tuple[dict[int, int], struct.Struct, struct.Struct]] = {}
+
+
+def _layout(n: int) -> tuple[dict[int, int], struct.Struct, struct.Struct]:
+    """Payload size per frame type, and the SENSORS and DUTY layouts, for n fingers: made once per n (the
+    reader decodes every frame; a dict and two format strings per frame were a fifth of the decode)."""
+    lay = _LAYOUTS.get(n)
+    if lay is None:
+        sizes = {T_HELLO: 24, T_SENSORS: 4 + 6 * n, T_STATUS: 11 + 3 * n, T_DUTY: 2 * n, T_CONFIG: 2,
+                 T_HELLO_REQ: 0, T_CLEAR: 1}
+        lay = _LAYOUTS[n] = (sizes, struct.Struct(f"<I{3 * n}H"), struct.Struct(f"<{n}H"))
+    return lay
+
+
 def decode_raw(raw: bytes, n_fingers: int) -> tuple[int, Message]:
     """Un-COBSed frame -> (seq, message). Raises ProtocolError."""
     if len(raw) < 5:
@@ -261,25 +275,18 @@ def decode_raw(raw: bytes, n_fingers: int) -> tuple[int, Message]:
     typ, seq = struct.unpack_from("<BH", raw, 0)
     body = raw[3:-2]
     n = n_fingers
-    expected = {
-        T_HELLO: 24,
-        T_SENSORS: 4 + 6 * n,
-        T_STATUS: 11 + 3 * n,
-        T_DUTY: 2 * n,
-        T_CONFIG: 2,
-        T_HELLO_REQ: 0,
-        T_CLEAR: 1,
-    }.get(typ)
+    sizes, sensors_st, duty_st = _layout(n)
+    expected = sizes.get(typ)
     if expected is None:
         raise ProtocolError("type", f"unknown frame type 0x{typ:02x}")
     if len(body) != expected:
         raise ProtocolError("length", f"type 0x{typ:02x} wants {expected} payload bytes, got {len(body)}")
     if typ == T_SENSORS:
-        vals = struct.unpack_from(f"<I{3 * n}H", body)
+        vals = sensors_st.unpack(body)
         ch = vals[1:]
         return seq, Sensors(vals[0], tuple(ch[0::3]), tuple(ch[1::3]), tuple(ch[2::3]))
     if typ == T_DUTY:
-        duty = struct.unpack(f"<{n}H", body)
+        duty = duty_st.unpack(body)
         if any(d > DUTY_FULL for d in duty):
             raise ProtocolError("range", f"duty above {DUTY_FULL}: {duty}")
         return seq, Duty(duty)
