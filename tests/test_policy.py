@@ -162,8 +162,19 @@ def test_summary_is_plain_data():
 # ---------------------------------------------------------------- per-finger floors (issue 19: the eggshell drops)
 
 
-def _cfg(cap=5.0):
-    return SimpleNamespace(estimator=SimpleNamespace(contact_on_n=0.15), limits=SimpleNamespace(max_target_n=cap))
+def _cfg(cap=5.0, beta=0.8):
+    fsr = SimpleNamespace(exponent=beta)
+    return SimpleNamespace(estimator=SimpleNamespace(contact_on_n=0.15), limits=SimpleNamespace(max_target_n=cap),
+                           finger=lambda i: SimpleNamespace(fsr=fsr))
+
+
+def _model(fi_n=0.0, family=None, held_out=0.004, scale_n=0, beta=1.0):
+    """A model file's fields: F_i rising linearly from 0 to fi_n over 0-60 deg (as F^beta for conductance)."""
+    top = fi_n ** beta
+    return SimpleNamespace(residual_std_n=0.006, held_out_rms_n=held_out, scale_n=scale_n, family=family,
+                           fsr_exponent=None if beta == 1.0 else beta, coeffs=[0.5 * top, 0.5 * top],
+                           coeffs_unloading=None, x_offset_deg=30.0, x_scale_deg=30.0, bend_min_deg=0.0,
+                           bend_max_deg=60.0)
 
 
 def test_contact_error_is_the_scale_part_of_the_held_out_rms():
@@ -189,11 +200,77 @@ def test_finger_floor_is_the_fingers_touch_plus_its_own_error():
 
 
 def test_from_models_reads_residual_and_error_per_finger():
-    m = {1: SimpleNamespace(residual_std_n=0.001, held_out_rms_n=0.2 / math.sqrt(2)),
-         2: SimpleNamespace(residual_std_n=0.002, held_out_rms_n=None), 3: None}
+    m = {1: SimpleNamespace(**{**vars(_model()), "residual_std_n": 0.001, "held_out_rms_n": 0.2 / math.sqrt(2),
+                               "scale_n": 400}),
+         2: SimpleNamespace(**{**vars(_model()), "residual_std_n": 0.002, "held_out_rms_n": None}), 3: None}
     p = PolicyParams.from_models(_cfg(), m)
-    assert p.finger_floor_n == pytest.approx((0.075 + 0.2, 0.0, 0.0))
+    assert p.finger_floor_n[0] == pytest.approx(0.075 + 0.2) and p.finger_floor_n[2] == 0.0  # no model: none
+    assert p.finger_error_source == ("measured", "prior", "none")
+    assert p.finger_floor_n[1] > 0.2  # no error measured: the datasheet prior (test_prior_*)
     assert p.floor_n == pytest.approx(2 * (0.15 + 3 * 0.002))
+
+
+# ---------------------------------------------------------------- the prior without a scale series (issue 19)
+
+
+def _l_contact():
+    # FSR 400 Series Data Sheet: part to part 6 %, hysteresis 10 %, drift 5 % per decade over 20 s of load
+    return 0.94 * 0.90 * (1.0 - 0.05 * math.log10(21.0))
+
+
+def test_prior_without_a_scale_series_keeps_the_datasheet_range_in_truth():
+    """Plain `calibrate` (free-space held-out error of mN, no scale readings): each finger's floor is the estimate
+    at which the true force is still 0.2 N (the datasheet's lowest specified force) with every tolerance read high."""
+    p = PolicyParams.from_models(_cfg(), {i: _model() for i in (1, 2, 3)})
+    assert p.finger_error_source == ("prior", "prior", "prior")
+    want = 0.2 * _l_contact() ** (-1.0 / 0.8)  # F_i = 0: the contact's resistance low by l_c, R ~ F^-0.8
+    assert p.finger_floor_n == pytest.approx((want, want, want), rel=1e-9)
+    assert 0.26 < want < 0.28
+    # a steeper power law (beta 1) turns the same resistance error into a smaller force error
+    q = PolicyParams.from_models(_cfg(beta=1.0), {1: _model()})
+    assert q.finger_floor_n[0] == pytest.approx(0.2 / _l_contact(), rel=1e-9) and q.finger_floor_n[0] < want
+
+
+def test_prior_adds_the_papers_structural_error_not_the_conductance_familys():
+    """The paper subtracts forces where the strip adds conductances (decision 0023): with an internal force the
+    paper family's prior is larger; the conductance family subtracts in F^beta and only keeps the drift on F_i."""
+    b, fi = 0.8, 0.17
+    paper = PolicyParams.from_models(_cfg(), {1: _model(fi)}).finger_floor_n[0]
+    cond = PolicyParams.from_models(_cfg(), {1: _model(fi, "conductance", beta=b)}).finger_floor_n[0]
+    l_c, l_i = _l_contact(), 1.0 - 0.05 * math.log10(21.0)
+    g = 0.2 ** b / l_c + fi ** b / l_i
+    assert paper == pytest.approx(g ** (1 / b) - fi, rel=1e-6)
+    assert cond == pytest.approx((g - fi ** b) ** (1 / b), rel=1e-6)
+    assert paper > cond > PolicyParams.from_models(_cfg(), {1: _model(0.0)}).finger_floor_n[0]
+
+
+def test_a_measured_error_wins_over_the_prior_and_a_larger_held_out_one_too():
+    small = _model(held_out=0.02 / math.sqrt(2), scale_n=300)  # a good scale correction: its own error
+    big = _model(held_out=0.3 / math.sqrt(2))  # an uncorrected family scored on the scale (calibrate --scale)
+    p = PolicyParams.from_models(_cfg(), {1: small, 2: big, 3: _model()})
+    assert p.finger_error_source == ("measured", "measured", "prior")
+    assert p.finger_floor_n[:2] == pytest.approx((0.075 + 0.02, 0.075 + 0.3))
+
+
+def test_prior_floors_and_targets_stay_within_the_hands_limit():
+    p = PolicyParams.from_models(_cfg(cap=0.3), {i: _model(2.0) for i in (1, 2, 3)})
+    assert max(p.finger_floor_n) <= 0.3 and p.floor_n <= 0.3
+    g = AdaptiveGrasp(p)
+    ready(g, FakeHand(0.0))
+    for f in (0.1, 0.3, 1.0):
+        assert max(g.targets(f).values()) <= 0.3 + 1e-12
+
+
+def test_the_grasp_records_whether_its_floors_are_measured_or_prior():
+    p = PolicyParams.from_models(_cfg(), {1: _model(held_out=0.2 / math.sqrt(2), scale_n=300), 2: _model(),
+                                           3: _model()})
+    g = AdaptiveGrasp(p)
+    ready(g, FakeHand(10.0))
+    s = g.summary()
+    assert s["finger_error_source"] == {1: "measured", 2: "prior", 3: "prior"}
+    assert s["finger_floor_n"][2] == pytest.approx(p.finger_floor_n[1], abs=1e-4)
+    ev = next(e for _, ph, e in s["log"] if ph == "set")
+    assert "finger floors 0.275 (measured), " in ev and "(prior)" in ev
 
 
 def test_a_side_finger_that_reads_high_gets_its_floor_and_finger_3_the_sum():

@@ -36,15 +36,16 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     lp = GraspLoop(seed=a.seed, profile=a.profile)
     if a.no_finger_floors:
-        lp.policy_over["finger_floor_n"] = (0.0, 0.0, 0.0)
+        lp.policy_over.update(finger_floor_n=(0.0, 0.0, 0.0), finger_error_source=("none", "none", "none"))
     if a.models:
         lp.load_models(a.models)
     else:
         lp.calibrate()
     print("calibration residual std (N):", {i: round(v, 4) for i, v in lp.residual.items()})
     from softhand.policy import PolicyParams
-    print("policy floors (N): uniform", round(PolicyParams.from_models(lp.cfg, lp.models, **lp.policy_over).floor_n, 4),
-          "per finger", [round(x, 4) for x in PolicyParams.from_models(lp.cfg, lp.models, **lp.policy_over).finger_floor_n])
+    pp = PolicyParams.from_models(lp.cfg, lp.models, **lp.policy_over)
+    print("policy floors (N): uniform", round(pp.floor_n, 4), "per finger",
+          [f"{x:.4f} ({src})" for x, src in zip(pp.finger_floor_n, pp.finger_error_source)])
     rows = []
     for obj in a.objects.split(","):
         res = [lp.trial(obj, k, a.seed, a.fixed) for k in range(a.trials)]

@@ -12,7 +12,8 @@ Phases:
   set     the stiffness gives the force limit (the force that would indent the object by
           `indent_mm` past the touch) and the starting force, half of that limit, never below the
           floor; PI to it, each finger at least at its own floor (`finger_floor_n`: its touch plus
-          the in-contact error the calibration measured on it), finger 3 at fingers 1 + 2;
+          the in-contact error the calibration measured on it, or without a scale series a
+          conservative prior from the FSR datasheet, `ContactErrorPrior`), finger 3 at fingers 1 + 2;
   hold    ready to lift: every new slip event (finger state `slip_events`) raises the force by one
           step, bounded by the limit; otherwise the force stays: the lowest that has not slipped.
 Finger 3 (the opposable finger) gets the force F, fingers 1 and 2 F / 2 each (the paper's split);
@@ -77,17 +78,24 @@ class PolicyParams:
     phase_timeout_s: float = 6.0
     #: each finger's own lowest set-point once touched (N; fingers 1, 2, 3): the finger's touch (touch_n x its
     #: share) plus the in-contact error the calibration measured on that finger (`contact_error_n`: the scale
-    #: series' held-out RMS), so that at one RMS of error the finger still presses with its touch force. Zero
-    #: (no scale series): the uniform split at floor_n only. Why (docs/decisions/0024, "Per-finger floors"):
+    #: series' held-out RMS), so that at one RMS of error the finger still presses with its touch force; without
+    #: a scale series the prior's (`ContactErrorPrior`, from_models). Zero: the uniform split at floor_n only
+    #: (no model, or set so for comparison). Why (docs/decisions/0024, "Per-finger floors"):
     #: a side finger whose estimate reads high holds a true force near zero at F / 2 and loses the object
     #: when it is lifted
     finger_floor_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: where each finger's in-contact error came from (fingers 1, 2, 3): "measured" (the calibration's scale
+    #: series, `contact_error_n`), "prior" (no in-contact error measured: `ContactErrorPrior`, the FSR
+    #: datasheet's tolerances and the family's structural error) or "none" (no model, or set by hand)
+    finger_error_source: tuple[str, str, str] = ("none", "none", "none")
 
     @classmethod
     def from_config(cls, cfg, residual_std_n: Mapping[int, float] | None = None,
-                    contact_error_n: Mapping[int, float | None] | None = None, **over) -> PolicyParams:
+                    contact_error_n: Mapping[int, float | None] | None = None,
+                    error_source: Mapping[int, str] | None = None, **over) -> PolicyParams:
         """From the hand config (limits, contact threshold) and the calibration: the free-space residual std
-        and the in-contact error (`contact_error_n`, from the scale series) per finger."""
+        and the in-contact error per finger (`contact_error_n`: measured or prior, as `error_source` says;
+        None or 0: no finger floor)."""
         touch = float(cfg.estimator.contact_on_n)
         cap = float(cfg.limits.max_target_n)
         res = max((float(v) for v in (residual_std_n or {}).values() if v is not None and math.isfinite(v)),
@@ -96,18 +104,117 @@ class PolicyParams:
         err = contact_error_n or {}
         ff = tuple(min(touch * SHARE[i] + _finite_or_zero(err.get(i)), cap) if _finite_or_zero(err.get(i)) > 0.0
                    else 0.0 for i in FINGERS)
+        src = tuple(str((error_source or {}).get(i, "measured")) if ff[i - 1] > 0.0 else "none" for i in FINGERS)
         kw = {"floor_n": min(floor, cap), "cap_n": cap, "touch_n": touch, "step_min_n": max(0.05, 2.0 * res),
-              "finger_floor_n": ff}
+              "finger_floor_n": ff, "finger_error_source": src}
         kw.update(over)
         return cls(**kw)
 
     @classmethod
     def from_models(cls, cfg, models: Mapping[int, object | None], **over) -> PolicyParams:
         """From the hand config and the installed calibration models (softhand.contract.CalibrationModel per
-        finger, None where there is none): what the experiment, the CLI and the in-process loop all use."""
-        res = {i: float(m.residual_std_n) for i, m in models.items() if m is not None}
-        err = {i: contact_error_n(m) for i, m in models.items() if m is not None}
-        return cls.from_config(cfg, res, err, **over)
+        finger, None where there is none): what the experiment, the CLI and the in-process loop all use.
+
+        Each finger's in-contact error: the one its scale series measured (`scale_n` > 0), else the larger of
+        the held-out figure (`contact_error_n`; an uncorrected family installed by `calibrate --scale` was
+        scored on the scale too, plain `calibrate` gives a free-space mN) and the datasheet prior
+        (`ContactErrorPrior`): without a reference nothing has measured the error in contact."""
+        prior = ContactErrorPrior()
+        res, err, src = {}, {}, {}
+        for i, m in models.items():
+            if m is None:
+                continue
+            res[i] = float(m.residual_std_n)
+            measured = contact_error_n(m)
+            if (getattr(m, "scale_n", None) or 0) > 0 and measured is not None:
+                err[i], src[i] = measured, "measured"
+                continue
+            touch_i = float(cfg.estimator.contact_on_n) * SHARE[i]
+            p = prior.error_n(m, touch_i, _fsr_exponent(cfg, i))
+            err[i], src[i] = (measured, "measured") if measured is not None and measured > p else (p, "prior")
+        return cls.from_config(cfg, res, err, src, **over)
+
+
+def _fsr_exponent(cfg, i: int) -> float:
+    """The hand config's FSR power law exponent of finger i (`[fingers.i.fsr] exponent`)."""
+    return float(cfg.finger(i).fsr.exponent)
+
+
+@dataclass(frozen=True)
+class ContactErrorPrior:
+    """A conservative in-contact error of a finger whose calibration has no reference (scale) series.
+
+    The question a finger floor answers: which set-point keeps a true force of at least the touch on the
+    object whatever the estimate's error? Without a scale series nothing measured that error, so the prior
+    takes every datasheet tolerance in the direction that reads high (the true force below the estimate) and
+    the family's known structural error. Sources beside each value; none from Table I or any grasp result.
+    """
+
+    #: [datasheet] Interlink FSR 400 Series Data Sheet (PDS-10004-C, covers the FSR 408 strip): force
+    #: sensitivity range ~0.2-20 N, actuation force ~0.2 N min. Its tolerances are stated inside that range;
+    #: below it the reading is unspecified, so the prior keeps the true force at least here
+    range_min_n: float = 0.2
+    #: [datasheet] ibid.: force repeatability part to part +/-6 % (single batch; of the resistance, 1 sd at 1 kg):
+    #: without a reference the config's curve is not this part's
+    part_spread: float = 0.06
+    #: [datasheet] ibid.: hysteresis +10 % average, (R_F+ - R_F-) / R_F+: after the touch's overshoot the force
+    #: settles from above (unloading branch), where the resistance is 10 % lower than on the fitted loading ramps
+    hysteresis: float = 0.10
+    #: [datasheet] ibid.: long-term drift < 5 % per log10(time) (1 kg, 35 days); taken as the resistance falling
+    #: under load (reads high) over `load_time_s`, in the form of the model's own creep term (decision 0023)
+    drift_per_decade: float = 0.05
+    #: [policy] how long a finger is loaded in one grasp, at most: the touch and set phases time out after
+    #: 2 x phase_timeout_s (12 s), then the hold, the lift and the safe-grasp experiment's 1 s shake: 20 s
+    load_time_s: float = 20.0
+
+    def low_factors(self) -> tuple[float, float]:
+        """Worst-case resistance factors (< 1: reads high) of the object's contact patch and of the bent layers'.
+
+        The contact's: part spread, hysteresis (it settles from above) and drift compound; the model was fitted on
+        this part's bent layers in free space (their spread is in F_i already), so theirs is the drift only."""
+        d_drift = self.drift_per_decade * math.log10(1.0 + self.load_time_s)
+        return (1.0 - self.part_spread) * (1.0 - self.hysteresis) * (1.0 - d_drift), 1.0 - d_drift
+
+    def estimate_n(self, force_true_n: float, internal_n: float, beta: float, family: str) -> float:
+        """The estimate at a true contact force under every error read high (N).
+
+        The strip's two contacts (the object, the bent layers) are in parallel: conductances add, G ~ F^beta
+        (the config's power law, decision 0023), each divided by its resistance factor, so the reading is
+        (F_c^b / l_c + F_i^b / l_i)^(1/b). The paper's families subtract forces, F_m - F_i, which over-reads in
+        contact by itself (the structural error); the conductance families subtract in F^b."""
+        b = beta
+        l_c, l_i = self.low_factors()
+        g = force_true_n ** b / l_c + internal_n ** b / l_i
+        if family.startswith("conductance"):
+            return max(g - internal_n ** b, 0.0) ** (1.0 / b)
+        return g ** (1.0 / b) - internal_n
+
+    def error_n(self, model, touch_n: float, beta: float) -> float:
+        """The in-contact error for the finger floor (floor = touch + this): the estimate at which the true force
+        is still max(touch, range_min_n), with the model's largest internal force over its calibrated bends."""
+        fam = str(getattr(model, "family", None) or "paper")
+        fi = internal_force_max_n(model)
+        return max(self.estimate_n(max(touch_n, self.range_min_n), fi, beta, fam) - touch_n, 0.0)
+
+
+def internal_force_max_n(model, n: int = 65) -> float:
+    """The largest internal force F_i (N, >= 0) a model gives over its calibrated bend range (both branches)."""
+    from types import SimpleNamespace
+
+    from .fitting import predict
+
+    lo, hi = float(model.bend_min_deg), float(model.bend_max_deg)
+    inv = 1.0 / float(getattr(model, "fsr_exponent", None) or 1.0)  # conductance families: a polynomial of F^b
+    branches = [model.coeffs] + ([model.coeffs_unloading] if getattr(model, "coeffs_unloading", None) else [])
+    best = 0.0
+    for c in branches:
+        m = SimpleNamespace(coeffs=c, bend_min_deg=lo, bend_max_deg=hi, x_offset_deg=model.x_offset_deg,
+                            x_scale_deg=model.x_scale_deg)
+        for k in range(n):
+            v = predict(m, lo + (hi - lo) * k / (n - 1))
+            if math.isfinite(v) and v > 0.0:
+                best = max(best, v ** inv)
+    return best
 
 
 def contact_error_n(model) -> float | None:
@@ -258,6 +365,7 @@ class AdaptiveGrasp:
         tg = self.targets(self.force_n)
         ev = (f"stiffness(low) {', '.join(_fmt_k(f) for f in fits.values())} N/deg -> limit {self.limit_n:.3f} N, "
               f"start {self.start_n:.3f} N (fingers {', '.join(f'{tg[i]:.3f}' for i in FINGERS)})"
+              + (f"; finger floors {self.floors_text()}" if any(p.finger_floor_n) else "")
               + (" (touch not settled)" if timed_out else ""))
         self.log[-1] = (self.log[-1][0], "set", ev)
         return Decision("set", self.targets(self.force_n), "force", event=ev)
@@ -285,6 +393,12 @@ class AdaptiveGrasp:
             touch_i = p.touch_n * SHARE[i] if i != 3 else p.touch_n
             lim = min(lim, (touch_i + k * p.indent_mm / mmpd) / SHARE[i])
         return max(min(lim, p.cap_n), floor)
+
+    def floors_text(self) -> str:
+        """The finger floors and where their error came from, e.g. `0.333 (prior), 0.361 (measured), -`."""
+        p = self.params
+        return ", ".join(f"{f:.3f} ({src})" if f > 0.0 else "-" for f, src in zip(p.finger_floor_n,
+                                                                                   p.finger_error_source))
 
     def step_n(self) -> float:
         p = self.params
@@ -314,6 +428,8 @@ class AdaptiveGrasp:
         return {"phase": self.phase, "final_force_n": round(tg[3], 4), "grip_n": round(self.force_n, 4),
                 "start_n": _r(self.start_n), "final_targets_n": {i: round(v, 4) for i, v in tg.items()},
                 "limit_n": _r(self.limit_n), "raises": len(self.raises), "raise_log": list(self.raises),
+                "finger_floor_n": {i: round(v, 4) for i, v in zip(FINGERS, self.params.finger_floor_n)},
+                "finger_error_source": dict(zip(FINGERS, self.params.finger_error_source)),
                 "stiffness": self.stiffness, "params": asdict(self.params), "log": list(self.log)}
 
 
