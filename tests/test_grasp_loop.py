@@ -42,7 +42,12 @@ def test_adaptive_grasp_holds_a_paper_cup_below_the_hands_limit(loop_without_fin
     loop = loop_without_finger_inertia
     r = loop.trial("paper-cup", 0, seed=2)
     assert r["success"], r
-    assert loop.cfg.limits.max_target_n >= r["limit_n"] >= r["final_force_n"] >= r["start_n"] > 0
+    assert loop.cfg.limits.max_target_n >= r["limit_n"] >= r["grip_n"] >= r["start_n"] > 0
+    # the finger floors (here the datasheet prior: an in-loop fit has no scale series) apply on top of the grip,
+    # finger 3 at the side fingers' sum, all within the hand's limit
+    assert set(r["finger_error_source"].values()) == {"prior"}
+    f = r["finger_floor_n"]
+    assert loop.cfg.limits.max_target_n >= r["final_force_n"] >= f[1] + f[2] - 1e-3  # rounded to 0.1 mN
     assert r["max_squeeze_n"] < loop.cfg.limits.hard_force_limit_n
 
 

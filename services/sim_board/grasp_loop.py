@@ -219,7 +219,7 @@ class GraspLoop:
         out["success"] = not (out["dropped"] or out["deformed"] or out["broken"])
         if pol is not None:
             s = pol.summary()
-            out.update({k2: s[k2] for k2 in ("final_force_n", "start_n", "limit_n", "raises", "final_targets_n",
+            out.update({k2: s[k2] for k2 in ("final_force_n", "grip_n", "start_n", "limit_n", "raises", "final_targets_n",
                                               "finger_floor_n", "finger_error_source")})
             out["stiffness_low"] = {i: (v or {}).get("stiffness_low_n_per_deg") for i, v in s["stiffness"].items()}
         else:

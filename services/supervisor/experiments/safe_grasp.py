@@ -308,6 +308,7 @@ def summarize(trials: list[T.Trial], o: dict, fixed_duty=None, fixed_desc: str =
     if any(t.controller == "adaptive" for t in trials):
         m["adaptive"] = AT.adaptive_rows(trials, objs)
         m["adaptive_trials"] = list({(p["object"], p["trial"]): p for p in POLICY_LOG}.values())
+        m["adaptive_floors"] = P.floors_metrics(POLICY_LOG)
         if rows:
             m["adaptive_versus"] = AT.adaptive_versus(m["adaptive"], rows)
     if PHASES:

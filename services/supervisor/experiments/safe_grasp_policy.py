@@ -93,6 +93,25 @@ def grasp_adaptive(sup, o: dict):
     return g, drv
 
 
+def floors_metrics(policy_log: list[dict]) -> dict:
+    """metrics.adaptive_floors: each finger's floor (N) and whether its in-contact error was measured by the
+    scale series or is the datasheet prior (softhand.policy.ContactErrorPrior); the calibration is one per run."""
+    if not policy_log:
+        return {}
+    s = policy_log[0]
+    return {str(i): {"floor_n": s["finger_floor_n"][i], "error_source": s["finger_error_source"][i]}
+            for i in s.get("finger_floor_n", {})}
+
+
+def _floors_text(m: dict) -> str:
+    f = m.get("adaptive_floors") or {}
+    if not f:
+        return ""
+    return (" Finger floors this run: " + ", ".join(f"finger {i} {v['floor_n']:.3f} N ({v['error_source']})"
+                                                   for i, v in sorted(f.items())) +
+            " (measured: the scale series' error; prior: no scale series, the FSR datasheet's tolerances).")
+
+
 def adaptive_md(m: dict) -> list[str]:
     if not m.get("adaptive"):
         return []
@@ -100,8 +119,8 @@ def adaptive_md(m: dict) -> list[str]:
          f"{m['adaptive'][0]['trials']} grasps per object. Touch at the floor force, the object's stiffness from "
          "bend against force since the first contact, start at half the force that would indent it by "
          f"{POLICY_INDENT_TEXT}, each side finger at least at its own floor (its touch plus the in-contact error "
-         "of its calibration's scale series) and finger 3 at their sum, raise on each slip event (bounded by "
-         "that force and the hand's limit). "
+         "of its calibration's scale series, or without one a prior from the FSR datasheet) and finger 3 at "
+         "their sum, raise on each slip event (bounded by that force and the hand's limit)." + _floors_text(m) + " "
          "Same trial seeds (the same cups) and outcome rules as the fixed set-points. Brackets: 95 % Wilson "
          "interval.", "", AT.adaptive_markdown(m["adaptive"]), ""]
     if m.get("adaptive_versus"):
