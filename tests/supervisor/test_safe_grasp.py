@@ -150,3 +150,8 @@ def test_policy_both_runs_the_adaptive_grasp_on_the_same_cups(tmp_path, runtime_
     assert v["best_single_setpoint"]["target_n"] == 1.0
     assert v["best_single_setpoint"]["word"] in ("higher", "lower", "indistinguishable")
     assert "## Adaptive grasp" in (out / "report.md").read_text()
+    # paper models without a scale series: every finger's floor from the datasheet prior, said in metrics and report
+    fl = m["adaptive_floors"]
+    assert set(fl) == {"1", "2", "3"} and {v["error_source"] for v in fl.values()} == {"prior"}
+    assert all(0.2 < v["floor_n"] <= 5.0 for v in fl.values())
+    assert "(prior)" in (out / "report.md").read_text()
