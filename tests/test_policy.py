@@ -303,3 +303,15 @@ def test_targets_never_exceed_the_hands_limit():
     for f in (0.1, 0.5, 1.0, 10.0):
         t = p.targets(f)
         assert max(t.values()) <= 1.0 + 1e-12 and t[3] == pytest.approx(t[1] + t[2])
+
+
+def test_the_priors_internal_force_is_the_largest_over_both_branches_in_force_units():
+    from softhand.policy import internal_force_max_n
+
+    m = _model(0.1)
+    assert internal_force_max_n(m) == pytest.approx(0.1)
+    m.coeffs_unloading = [0.15, 0.15]  # the unloading branch reads higher: 0.3 N at the top of the range
+    assert internal_force_max_n(m) == pytest.approx(0.3)
+    assert internal_force_max_n(_model(0.2, "conductance", beta=0.8)) == pytest.approx(0.2)  # F^b back to N
+    m.coeffs, m.coeffs_unloading = [-0.5, 0.1], None  # negative everywhere: an FSR reads >= 0
+    assert internal_force_max_n(m) == 0.0
