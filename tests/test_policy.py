@@ -315,3 +315,22 @@ def test_the_priors_internal_force_is_the_largest_over_both_branches_in_force_un
     assert internal_force_max_n(_model(0.2, "conductance", beta=0.8)) == pytest.approx(0.2)  # F^b back to N
     m.coeffs, m.coeffs_unloading = [-0.5, 0.1], None  # negative everywhere: an FSR reads >= 0
     assert internal_force_max_n(m) == 0.0
+
+
+def test_installed_reads_the_calibration_dir_as_the_cli_and_hand_api_do(tmp_path, sim_models):
+    """`softhand grasp --adaptive` and `Hand.grasp(adaptive=True)` both take their floors from the installed models:
+    every finger with a model gets a floor; an empty dir or a broken file gives that finger none (and no crash)."""
+    from softhand.config import load_hand
+    from softhand.hand import adaptive_params
+
+    cfg = load_hand()
+    cfg.estimator.calibration_dir = str(sim_models(tmp_path / "cal"))
+    p = PolicyParams.installed(cfg)
+    assert all(s != "none" for s in p.finger_error_source) and min(p.finger_floor_n) > 0.0
+    assert adaptive_params(cfg) == p  # the Hand API's default is the same call
+    (tmp_path / "cal" / cfg.calibration_path(2).name).write_text("{ not json")
+    q = PolicyParams.installed(cfg)
+    assert q.finger_error_source[1] == "none" and q.finger_floor_n[1] == 0.0
+    assert q.finger_error_source[0] == p.finger_error_source[0]
+    cfg.estimator.calibration_dir = str(tmp_path / "empty")
+    assert PolicyParams.installed(cfg).finger_error_source == ("none", "none", "none")

@@ -234,20 +234,13 @@ def grasp_adaptive(args) -> int:
     import dataclasses
     import signal
 
-    from .fitting import load_model
     from .policy import AdaptiveGrasp, PolicyParams, run_adaptive
 
     if args.force is not None:
         _err("grasp --adaptive finds the force itself: drop --force")
         return 2
     cfg = _hand_cfg(args)
-    models = {}
-    for i in FINGERS:
-        try:
-            models[i] = load_model(cfg.calibration_path(i), i)
-        except Exception:  # no model: the policy's default residual, no finger floor
-            models[i] = None
-    pol = AdaptiveGrasp(PolicyParams.from_models(cfg, models))
+    pol = AdaptiveGrasp(PolicyParams.installed(cfg))
     hand = _connect(args, cfg)
     if hand is None:
         return 1

@@ -244,17 +244,19 @@ class Hand:
                                  f"(is finger-controller-{i} running?)")
 
     def grasp(self, force_n: float | None = None, *, mode: str = "approach", timeout_s: float = 1.0,
-              adaptive: bool = False, params=None, settle_timeout_s: float = 20.0):
+              adaptive: bool = False, params=None, settle_timeout_s: float = 20.0, hand_config=None):
         """The paper's grasp: finger 3 (opposable) at force_n, fingers 1 and 2 at force_n / 2 each.
 
         adaptive=True finds the force instead (softhand.policy, docs/decisions/0024): it blocks until the
         grasp is ready to lift (touch, stiffness, starting force; at most settle_timeout_s), then keeps
         reacting to slip in a background thread until release() or close(). Returns the
         AdaptiveGrasp (its .summary(): stiffness, limit, force, raises) instead of the verdicts.
-        `params`: a softhand.policy.PolicyParams (default: its defaults).
+        `params`: a softhand.policy.PolicyParams (default: `PolicyParams.installed` of `hand_config`, a
+        HandConfig or a hand file's path, else the default hand file: the installed calibration's per-finger
+        floors, as `softhand grasp --adaptive` uses).
         """
         if adaptive:
-            return self._grasp_adaptive(params, timeout_s, settle_timeout_s)
+            return self._grasp_adaptive(params or adaptive_params(hand_config), timeout_s, settle_timeout_s)
         if force_n is None:
             raise ValueError("grasp needs force_n (or adaptive=True)")
         f = float(force_n)
@@ -272,10 +274,10 @@ class Hand:
         return out
 
     def _grasp_adaptive(self, params, timeout_s: float, settle_timeout_s: float):
-        from .policy import AdaptiveGrasp, PolicyParams, run_adaptive
+        from .policy import AdaptiveGrasp, run_adaptive
 
         self._stop_adaptive()
-        pol = AdaptiveGrasp(params or PolicyParams())
+        pol = AdaptiveGrasp(params)
         lock = threading.Lock()
 
         def command(targets, mode):
@@ -413,3 +415,12 @@ class Hand:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def adaptive_params(hand_config):
+    """The adaptive policy's parameters from a hand config (or a hand file's path, or the default one)."""
+    from .config import HandConfig, load_hand
+    from .policy import PolicyParams
+
+    cfg = hand_config if isinstance(hand_config, HandConfig) else load_hand(hand_config)
+    return PolicyParams.installed(cfg)

@@ -111,6 +111,21 @@ class PolicyParams:
         return cls(**kw)
 
     @classmethod
+    def installed(cls, cfg, **over) -> PolicyParams:
+        """From the hand config and the models installed in its calibration directory (a finger without a
+        readable model gets none): what `softhand grasp --adaptive` and `Hand.grasp(adaptive=True)` use, so
+        that both get the per-finger floors the calibration measured (or the datasheet prior)."""
+        from .fitting import load_model
+
+        models: dict[int, object | None] = {}
+        for i in FINGERS:
+            try:
+                models[i] = load_model(cfg.calibration_path(i), i)
+            except Exception:  # no model (or a broken file): no finger floor from it
+                models[i] = None
+        return cls.from_models(cfg, models, **over)
+
+    @classmethod
     def from_models(cls, cfg, models: Mapping[int, object | None], **over) -> PolicyParams:
         """From the hand config and the installed calibration models (softhand.contract.CalibrationModel per
         finger, None where there is none): what the experiment, the CLI and the in-process loop all use.
