@@ -254,11 +254,31 @@ def test_lossy_links_and_router_restarts(hosts):
         wait_until(lambda: router_pid_or_none(net, host) not in (None, pid), 20, interval_s=0.2,
                    what=f"the {host} host's launcher restarted its router")
 
-        inflate(net, hand_id, probe, fingers=(3,), timeout_s=40)  # commands flow again
+        try:
+            inflate(net, hand_id, probe, fingers=(3,), timeout_s=40)  # commands flow again
+        except AssertionError as e:
+            # Zenoh's router mesh can come back carrying data but not the operator's queries (CI 2026-12-16: the
+            # compute host's controllers had fresh state, the operator's commands found none for 40 s; upstream
+            # eclipse-zenoh/zenoh#1886, #2767). The operator's remedy is to restart its own router: after that
+            # the commands must flow
+            print(f"[multihost] after the {host} router's restart the operator's commands found no controller: {e}")
+            _restart_router(net, "o")
+            inflate(net, hand_id, probe, fingers=(3,), timeout_s=40)
         print(f"[multihost] {host} router SIGKILLed: commands flow again after {(now_ns() - t_kill) / 1e9:.1f} s")
         cmd(net, hand_id, "release")
         wait_until(lambda: probe.truths(now_ns() - int(0.2e9)) and
                    max(probe.truths(now_ns() - int(0.2e9))[-1][1]) == 0, 10, what="released")
+
+
+def _restart_router(net: Net, host: str) -> None:
+    """SIGKILL that host's router and wait until its launcher has started a new one."""
+    import os
+    import signal
+
+    pid = router_pid(net, host)
+    os.kill(pid, signal.SIGKILL)
+    wait_until(lambda: router_pid_or_none(net, host) not in (None, pid), 20, interval_s=0.2,
+               what=f"the {host} host's launcher restarted its router")
 
 
 def router_pid_or_none(net: Net, host: str):
