@@ -239,8 +239,24 @@ def analyse(log_base: str, t_from_ns: int, frames: int, rate: int, t_until_ns: i
 
 
 # ------------------------------------------------------------------ in-process baseline
-def baseline(rate: int, frames: int, serialise: bool) -> dict:
-    """The same code as the bus path, called in one process, paced at min(1/rate, 2 ms)."""
+def baselines(rate: int, frames: int) -> dict:
+    """The in-process baselines of one rate: paced at 2 ms (the chain warm) and, below 500 Hz, at the rate itself
+    (the same idle between frames as the bus path), each plain and with the bus path's msgpack + validation."""
+    out = {"baseline_plain": baseline(rate, min(frames, 10000), serialise=False),
+           "baseline_msgpack": baseline(rate, min(frames, 10000), serialise=True)}
+    if 1.0 / rate > 0.002 + 1e-9:
+        n = min(frames, max(600, 20 * rate))  # ~20 s of frames at the rate
+        out["baseline_paced_plain"] = baseline(rate, n, serialise=False, pace_s=1.0 / rate)
+        out["baseline_paced_msgpack"] = baseline(rate, n, serialise=True, pace_s=1.0 / rate)
+    return out
+
+
+def baseline(rate: int, frames: int, serialise: bool, pace_s: float | None = None) -> dict:
+    """The same code as the bus path, called in one process, paced at min(1/rate, 2 ms) by default.
+
+    `pace_s=1/rate` paces it as the board does: on this VM a chain that idles 16.7 ms between frames runs
+    cache-cold and 3-4x slower than one that idles 2 ms (docs/performance.md, issue 18 fourth pass), so only
+    the baseline at the bus path's own pace says what the bus costs at 60 Hz."""
     from softhand.control import FingerLogic
     from softhand.estimator import Estimator
     from softhand_services.board_io.main import encode_sensor_frame
@@ -255,7 +271,7 @@ def baseline(rate: int, frames: int, serialise: bool) -> dict:
     dec = P.FrameDecoder(3)
     duties = [0.0, 0.0, 0.0]
     lat = []
-    pace = min(1.0 / rate, 0.002)
+    pace = min(1.0 / rate, 0.002) if pace_s is None else pace_s
     tx = 0
     for k in range(frames + 200):
         # a plausible, varying frame as the sim-board sends it
@@ -426,12 +442,13 @@ def main() -> int:
                                   profile=Path(a.profile) if a.profile else None)
                 r["security"] = sec[0]
                 r.pop("_e2e_us", None)
-            r["baseline_plain"] = baseline(rate, min(a.frames, 10000), serialise=False)
-            r["baseline_msgpack"] = baseline(rate, min(a.frames, 10000), serialise=True)
+            r.update(baselines(rate, a.frames))
             r["loadavg_end"] = bc.loadavg()
             if not a.no_bus and r["e2e"].get("n"):
                 r["ratio_p50_vs_plain"] = round(r["e2e"]["p50_us"] / r["baseline_plain"]["p50_us"], 1)
                 r["ratio_p50_vs_msgpack"] = round(r["e2e"]["p50_us"] / r["baseline_msgpack"]["p50_us"], 1)
+                if "baseline_paced_msgpack" in r:
+                    r["ratio_p50_vs_paced_msgpack"] = round(r["e2e"]["p50_us"] / r["baseline_paced_msgpack"]["p50_us"], 2)
             res["runs"].append(r)
             report(r)
     path = a.json or bc.RESULTS / f"latency-{a.label}.json"
@@ -569,10 +586,11 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
             print(f"  {rate} Hz {name} rep {rep}: p50 {r['e2e'].get('p50_us')} µs, p99 {r['e2e'].get('p99_us')} µs, "
                   f"late {r['later_than_period']}, unanswered {r['unanswered']}, CPU {r['cpu_pct']}, "
                   f"load {r.get('loadavg_during')}", flush=True)
-    base_plain = baseline(rate, min(a.frames, 10000), serialise=False)
-    base_mp = baseline(rate, min(a.frames, 10000), serialise=True)
-    out = {"rate_hz": rate, "variants": dict(variants), "runs": runs, "baseline_plain": base_plain,
-           "baseline_msgpack": base_mp, "loadavg_end": bc.loadavg(), "pooled": {}}
+    bases = baselines(rate, a.frames)
+    base_plain, base_mp = bases["baseline_plain"], bases["baseline_msgpack"]
+    paced_mp = bases.get("baseline_paced_msgpack")
+    out = {"rate_hz": rate, "variants": dict(variants), "runs": runs, **bases, "loadavg_end": bc.loadavg(),
+           "pooled": {}}
     rows = []
     for name, _ in variants:
         v = np.asarray(pooled[name], float)
@@ -602,6 +620,8 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
         if v.size:
             pv["ratio_p50_vs_plain"] = round(pv["p50_us"] / base_plain["p50_us"], 2)
             pv["ratio_p50_vs_msgpack"] = round(pv["p50_us"] / base_mp["p50_us"], 2)
+            if paced_mp:
+                pv["ratio_p50_vs_paced_msgpack"] = round(pv["p50_us"] / paced_mp["p50_us"], 2)
         first = out["pooled"].get(variants[0][0]) if name != variants[0][0] else None
         if first is not None and v.size and first.get("p50_us"):  # this variant against the first, same run
             pv["vs_first"] = {k: round(pv[k] / first[k], 2) for k in ("p50_us", "p99_us", "cpu_hand_services_pct")
@@ -612,9 +632,11 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
     print(f"\n## {rate} Hz, variants side by side (pooled over {a.repeat} alternations)")
     rows.append({"what": "in-process baseline", **base_plain})
     rows.append({"what": "in-process + msgpack", **base_mp})
+    rows += paced_rows(bases, rate)
     print(bc.table(rows, [("what", "variant"), ("n", "n"), ("p50_us", "p50 µs"), ("p90_us", "p90 µs"),
                           ("p99_us", "p99 µs"), ("p99.9_us", "p99.9 µs"), ("late_pct", "late %"),
                           ("unanswered", "unanswered"), ("ratio_p50_vs_plain", "p50 / plain"),
+                          ("ratio_p50_vs_paced_msgpack", f"p50 / +msgpack at {rate} Hz"),
                           ("cpu_hand_services_pct", "CPU hand %"), ("cpu_sim_board_pct", "CPU sim %"),
                           ("ctx_hand_per_frame", "ctx sw/frame"),
                           ("vs_first_txt", f"p50 / p99 / CPU vs {variants[0][0]}"),
@@ -623,6 +645,11 @@ def compare_variants(rate: int, a, tmp: Path, variants: list[tuple[str, dict]]) 
     print(bc.table([{"what": n, **out["pooled"][n]["stage_p50_us"]} for n, _ in variants],
                    [("what", "variant")] + [(k, k) for k, _ in STAGES]))
     return out
+
+
+def paced_rows(bases: dict, rate: int) -> list[dict]:
+    return [{"what": f"in-process{' + msgpack' if k.endswith('msgpack') else ''}, paced at {rate} Hz", **bases[k]}
+            for k in ("baseline_paced_plain", "baseline_paced_msgpack") if k in bases]
 
 
 def report(r: dict) -> None:
@@ -639,6 +666,7 @@ def report(r: dict) -> None:
             rows.append({"what": f"  finger {i}", **s})
     rows.append({"what": "in-process baseline", **r["baseline_plain"]})
     rows.append({"what": "in-process + msgpack", **r["baseline_msgpack"]})
+    rows += paced_rows(r, r["rate_hz"])
     cols = [("what", "path"), ("n", "n"), ("p50_us", "p50 µs"), ("p90_us", "p90 µs"), ("p99_us", "p99 µs"),
             ("p99.9_us", "p99.9 µs"), ("max_us", "max µs")]
     print(bc.table(rows, cols))
@@ -648,7 +676,9 @@ def report(r: dict) -> None:
                        [("what", "stage"), ("p50_us", "p50"), ("p90_us", "p90"), ("p99_us", "p99"),
                         ("mean_us", "mean")]))
     if "ratio_p50_vs_plain" in r:
-        print(f"bus/in-process at p50: {r['ratio_p50_vs_plain']}x (plain), {r['ratio_p50_vs_msgpack']}x (with msgpack)")
+        print(f"bus/in-process at p50: {r['ratio_p50_vs_plain']}x (plain), {r['ratio_p50_vs_msgpack']}x (with msgpack)"
+              + (f", {r['ratio_p50_vs_paced_msgpack']}x (with msgpack, paced at the rate)"
+                 if "ratio_p50_vs_paced_msgpack" in r else ""))
 
 
 if __name__ == "__main__":
