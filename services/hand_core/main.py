@@ -91,9 +91,13 @@ class HandCore:
         for n in self.nodes:
             n.info.update(colocated=IDENTITY, hop=hop)
 
-    def _thread(self, name: str, fn) -> threading.Thread:
+    def _thread(self, name: str, fn, rt_node: Node | None = None) -> threading.Thread:
+        """`rt_node`: this thread (and the ones it starts) gets the `[realtime]` priority, reported in that
+        node's status; the direct hop's chain runs in board-io's serial thread (decision 0030)."""
         def run():
             realtime.name_os_thread(name.replace("finger-controller-", "controller-"))
+            if rt_node is not None:
+                rt_node.info.update(realtime.apply_priority(self.cfg.realtime))
             try:
                 fn()
             except Exception:
@@ -107,7 +111,7 @@ class HandCore:
         self.failed: list[str] = []
         threads = [self._thread("force-estimator", self.est.run)]
         threads += [self._thread(f"finger-controller-{c.finger}", c.run) for c in self.ctls]
-        bio = self._thread("board-io", self.bio.run)
+        bio = self._thread("board-io", self.bio.run, rt_node=self.nodes[0] if self.hop == "direct" else None)
         for t in (*threads, bio):
             t.start()
         log.info("hand %s: board-io, force-estimator, finger-controllers %s in one process (pid %d), hop %s",
@@ -160,7 +164,13 @@ def main(args) -> int:
 
     cfg = hand_config(args)
     hop = hop_setting(cfg)
-    rt = realtime.apply_scheduling(cfg.realtime)  # before the session: Zenoh's threads inherit it
+    # before the session: Zenoh's threads inherit it. The direct hop's chain never crosses a Zenoh thread, so
+    # there the priority goes to board-io's threads only (its serial thread, its safety clock; decision 0030);
+    # the session hop's chain runs in Zenoh's threads, which must have it.
+    direct = hop == "direct"
+    rt = realtime.apply_scheduling(cfg.realtime, priority=not direct)
+    if direct:
+        rt.setdefault("sched", "other")
     core = HandCore(cfg, args, hop)
     for n in core.nodes:
         n.info.update(rt)

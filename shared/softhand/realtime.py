@@ -71,11 +71,23 @@ def int_setting(cfg, name: str, env: str) -> int:
         return 0
 
 
-def apply_scheduling(rt_cfg) -> dict[str, str]:
-    """Priority and CPU mask of this process (its calling thread and every thread it starts later).
+def apply_scheduling(rt_cfg, *, priority: bool = True, cpus: bool = True) -> dict[str, str]:
+    """Priority and CPU mask of the calling thread and every thread it starts later (called first
+    thing in a service: the whole process).
 
+    `priority=False` applies only the mask: hand-core's direct hop gives the priority to the one
+    thread that carries the chain (`apply_priority` there), not to the whole process, so a node's
+    start-up or status never runs ahead of another hand's chain (docs/decisions/0030).
     Returns what was applied, for the service's status (`sched`, `cpus`): `fifo:N`, or `other`
     with the reason a priority was not given."""
+    info: dict[str, str] = apply_priority(rt_cfg) if priority else {}
+    if cpus:
+        info.update(_apply_cpus(rt_cfg))
+    return info
+
+
+def apply_priority(rt_cfg) -> dict[str, str]:
+    """The `[realtime]` priority (SCHED_FIFO) or nice value of the calling thread and the threads it starts."""
     info: dict[str, str] = {}
     prio = int_setting(rt_cfg, "priority", ENV_PRIORITY)
     if prio > 0:
@@ -96,6 +108,11 @@ def apply_scheduling(rt_cfg) -> dict[str, str]:
         except (PermissionError, OSError) as e:
             info["sched"] += f" (nice:{nice} refused: {e.strerror or e})"
             log.warning("nice %d refused (%s)", nice, e.strerror or e)
+    return info
+
+
+def _apply_cpus(rt_cfg) -> dict[str, str]:
+    info: dict[str, str] = {}
     cpus_text = str(_setting(rt_cfg, "cpus", ENV_CPUS, ""))
     if cpus_text:
         try:

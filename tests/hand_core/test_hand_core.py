@@ -119,3 +119,41 @@ def test_a_stalled_hand_core_vents_and_a_second_controller_refuses_to_start(stac
         assert dt < WATCHDOG_S + SLACK_S
     finally:
         obs.close()
+
+
+def _thread_policies(pid: int) -> dict[str, set[int]]:
+    """OS thread name -> the scheduling policies of the threads with that name (hand-core names its own)."""
+    out: dict[str, set[int]] = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            name = open(f"/proc/{pid}/task/{tid}/comm").read().strip()
+            out.setdefault(name, set()).add(os.sched_getscheduler(int(tid)))
+        except (FileNotFoundError, ProcessLookupError):
+            continue  # a thread that ended meanwhile
+    return out
+
+
+def test_direct_hop_gives_the_priority_to_board_ios_threads_only(stack_factory, session, hand_id, monkeypatch):
+    """Decision 0030: with the direct hop the chain runs in board-io's serial thread, so only board-io's threads
+    take `[realtime] priority`; the controllers' watchdogs, the estimator, Zenoh's threads and the main thread
+    stay at normal priority and cannot run ahead of another hand's chain."""
+    monkeypatch.setenv("SOFTHAND_RT_PRIORITY", "1")
+    st = stack_factory(services=["sim-board", "hand-core"], restart=False)
+    s = session()
+    obs = Observer(s, hand_id)
+    try:
+        wait_until(lambda: all("sched" in getattr(obs.status.get(n), "info", {}) for n in ("board-io", "force-estimator")),
+                   10, what="the statuses of board-io and force-estimator")
+        sched = obs.status["board-io"].info["sched"]
+        assert obs.status["force-estimator"].info["sched"] == "other"
+        pol = _thread_policies(st.child("hand-core").proc.pid)
+        assert {"board-io-serial", "board-io", "controller-1"} <= set(pol), pol
+        others = {n: p for n, p in pol.items() if n not in ("board-io-serial", "board-io")}
+        assert all(p == {os.SCHED_OTHER} for p in others.values()), others
+        if sched == "fifo:1":
+            assert pol["board-io-serial"] == {os.SCHED_FIFO} and pol["board-io"] == {os.SCHED_FIFO}, pol
+        else:  # no CAP_SYS_NICE here: refused and said so, and nothing runs at real-time priority
+            assert sched.startswith("other (fifo:1 refused"), sched
+            assert pol["board-io-serial"] == {os.SCHED_OTHER}
+    finally:
+        obs.close()
