@@ -298,7 +298,7 @@ class BoardIo:
             kpa.append(-200.0 if v < -200.0 else 1000.0 if v > 1000.0 else v)
         self._check_pressure(m.pressure_adc)
         try:
-            self.pub_sensors.put(encode_sensor_frame(seq, t_ns, m.board_us, m.flex_adc, m.fsr_adc, m.pressure_adc, kpa))
+            self.pub_sensors.put(self._sensor_frame(seq, t_ns, m, kpa))
         except Exception as e:  # the bus is best effort; the serial side carries on
             self.node.rlog(logging.WARNING, "put", f"sensor publish failed: {e}")
             self.node.count("publish_errors")
@@ -306,6 +306,13 @@ class BoardIo:
         self.sensor_frames += 1
         if self.sens_log is not None:
             self.sens_log.add(seq, t_ns, time.time_ns())
+
+    def _sensor_frame(self, seq: int, t_ns: int, m: p.Sensors, kpa: list[float]) -> SensorFrame | bytes:
+        """What to put: alone, the encoded bytes (every put goes on the wire); in hand-core (a LocalHop) the
+        message, which the estimator checks without msgpack and which is encoded only for a bus copy."""
+        if self.pub_sensors.hopped:
+            return SensorFrame(seq, t_ns, m.board_us, list(m.flex_adc), list(m.fsr_adc), list(m.pressure_adc), kpa)
+        return encode_sensor_frame(seq, t_ns, m.board_us, m.flex_adc, m.fsr_adc, m.pressure_adc, kpa)
 
     def _check_pressure(self, adc) -> None:
         """The pressure inputs' plausibility (the controllers never see pressure): a fault vents the finger now

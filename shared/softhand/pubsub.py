@@ -25,14 +25,23 @@ def decoder(topic: Topic[M], finger: int | None = None) -> Callable[[Any], M]:
     cls = topic.message
     if cls is None:
         raise ValueError(f"topic {topic.name} carries no message")
-    decode = cls.decode
+    decode, checked = cls.decode, cls.checked
+
+    def validated(sample) -> M:
+        # a LocalHop delivery may carry the publisher's message: the same checks, no msgpack
+        if type(sample) is LocalSample and sample.payload.message is not None:
+            return checked(sample.payload.message)
+        return decode(sample.payload.to_bytes())
     if not (topic.per_finger and "finger" in cls.SPEC):
-        return lambda sample: decode(sample.payload.to_bytes())
+        return validated
 
     fingers_of: dict[str, int | None] = {}  # key -> its finger: a wildcard subscription sees a few keys
 
     def dec(sample) -> M:
-        msg = decode(sample.payload.to_bytes())
+        if type(sample) is LocalSample and sample.payload.message is not None:
+            msg = checked(sample.payload.message)
+        else:
+            msg = decode(sample.payload.to_bytes())
         want = finger
         if want is None:
             key = str(sample.key_expr)
@@ -141,7 +150,15 @@ class TypedPublisher(Generic[M]):
         self._local = hop
         return self
 
+    @property
+    def hopped(self) -> bool:
+        """Whether this process's subscribers get its puts directly (a LocalHop): then putting the message
+        object is cheaper than pre-encoded bytes, which would be decoded here again."""
+        return self._local is not None
+
     def put(self, msg: M | bytes) -> None:
+        """Put a message (or its bytes). With a LocalHop the message object itself may be encoded only after
+        put returns (at the end of the chain it was put in): do not change it once put."""
         if isinstance(msg, (bytes, bytearray)):  # pre-encoded on a hot path (board-io's sensor frames)
             self._put(msg)
             return
@@ -152,7 +169,9 @@ class TypedPublisher(Generic[M]):
         if not self.wanted:  # nobody reads it: not even encoded
             self.skipped += 1
             return
-        self._put(msg.encode())
+        # with a LocalHop the message itself: its subscribers here check it without msgpack, and the bus
+        # copy is encoded only when it is put (a subscriber outside matches)
+        self._put(msg.encode() if self._local is None else msg)
 
     @property
     def wanted(self) -> bool:
@@ -178,11 +197,12 @@ class TypedPublisher(Generic[M]):
             return
         if self._local_version != hop.version:
             self._local_fns, self._local_version = hop.targets(self.key), hop.version
+        data = _Payload(data)  # the bytes, or the message they are encoded from when first asked
         chain = hop.chain
         pending = chain.pending
         if not self._local_fns:
             if pending is None or not self.remote:
-                self._bus_put(data, si)
+                self._bus_put_payload(data, si)
             else:  # inside a chain of direct calls: after it, in put order
                 pending.append((self, data, si))
             return
@@ -198,8 +218,8 @@ class TypedPublisher(Generic[M]):
             chain.pending = None
             _flush(mine)
 
-    def _deliver(self, data, si) -> None:
-        sample = LocalSample(self.key, bytes(data), si)
+    def _deliver(self, payload: _Payload, si) -> None:
+        sample = LocalSample(self.key, payload, si)
         for fn in self._local_fns:
             fn(sample)  # a Node-guarded callback: it never raises into the publisher
 
@@ -211,6 +231,14 @@ class TypedPublisher(Generic[M]):
             self._pub.put(data)
         else:
             self._pub.put(data, source_info=si)
+
+    def _bus_put_payload(self, payload: _Payload, si) -> None:
+        """The bus copy of a LocalHop put: a message put as an object is encoded here, and only when it
+        goes out (a subscriber outside this process matches)."""
+        if not self.remote:
+            self.skipped += 1
+            return
+        self._bus_put(payload.to_bytes(), si)
 
     def undeclare(self) -> None:
         if self._matching is not None:
@@ -243,7 +271,7 @@ def _flush(pending: list) -> None:
     err = None
     for pub, data, si in pending:
         try:
-            pub._bus_put(data, si)
+            pub._bus_put_payload(data, si)
         except Exception as e:  # the caller counts a failed put (board-io: publish_errors)
             if err is None:
                 err = RuntimeError(f"put on {pub.key} failed: {type(e).__name__}: {e}")
@@ -252,23 +280,35 @@ def _flush(pending: list) -> None:
 
 
 class _Payload:
-    __slots__ = ("_data",)
+    """One LocalHop put: its bytes, or the message put as an object, encoded on the first `to_bytes()`
+    (the bus copy, or a subscriber that reads raw bytes) and then kept: encoded at most once."""
 
-    def __init__(self, data: bytes):
-        self._data = data
+    __slots__ = ("_data", "message")
+
+    def __init__(self, data):
+        if isinstance(data, Message):
+            self._data, self.message = None, data
+        else:
+            self._data, self.message = bytes(data), None
 
     def to_bytes(self) -> bytes:
-        return self._data
+        d = self._data
+        if d is None:
+            d = self._data = self.message.encode()  # type: ignore[union-attr]
+        return d
 
 
 class LocalSample:
-    """What a subscriber reads of a zenoh.Sample (key, payload bytes, source info), for a delivery inside
-    the process: the subscriber decodes and validates these bytes exactly as the ones from the bus."""
+    """What a subscriber reads of a zenoh.Sample (key, payload, source info), for a delivery inside the
+    process. `payload.message` is the publisher's message when it put one (None for bytes): `decoder`
+    validates it with `Message.checked`, the wire decode's checkers without msgpack, into a new instance;
+    `payload.to_bytes()` still gives the bytes the bus gets."""
 
     __slots__ = ("key_expr", "payload", "source_info")
 
-    def __init__(self, key: str, data: bytes, source_info=None):
-        self.key_expr, self.payload, self.source_info = key, _Payload(data), source_info
+    def __init__(self, key: str, data, source_info=None):
+        self.key_expr, self.source_info = key, source_info
+        self.payload = data if type(data) is _Payload else _Payload(data)
 
 
 class _Chain(threading.local):
@@ -280,8 +320,10 @@ class LocalHop:
 
     For the key expressions it was given (the hot path: sensors, states, duties), a put by a node of
     this process calls that process's subscribers of the key directly, in the putting thread, with the
-    very bytes the bus gets; those subscribers take only REMOTE samples from Zenoh, so nothing arrives
-    twice, and a foreign writer on the bus still reaches (and is refused by) the same checks.
+    message the publisher put (or the bytes, when it put bytes): each subscriber's decoder validates it
+    with the wire decode's own checkers into its own copy (`Message.checked`), and msgpack runs only for
+    a bus copy somebody outside reads. Those subscribers take only REMOTE samples from Zenoh, so nothing
+    arrives twice, and a foreign writer on the bus still reaches (and is refused by) the same checks.
 
     The bus copies of the puts made during one such chain of calls (a sensor frame's states, duties and
     controls; any publisher given this hop, hot key or not) go out when the chain returns, in put order:

@@ -149,7 +149,7 @@ def _check_num(name: str, v: Any, spec: F, kind: str) -> Any:
         raise ContractError(f"{name}: {v} below minimum {spec.lo}")
     if spec.hi is not None and v > spec.hi:
         raise ContractError(f"{name}: {v} above maximum {spec.hi}")
-    return v
+    return v if type(v) is int or kind != "int" else int(v)  # an int subclass (IntEnum) as msgpack returns it
 
 
 def _check_map(name: str, v: Any, spec: F) -> dict:
@@ -189,7 +189,7 @@ def _check(name: str, v: Any, spec: F) -> Any:
             raise ContractError(f"{name}: string longer than {spec.max_len}")
         if spec.choices is not None and v not in spec.choices:
             raise ContractError(f"{name}: {v!r} is not one of {', '.join(spec.choices)}")
-        return spec.enum(v) if spec.enum is not None else v
+        return spec.enum(v) if spec.enum is not None else str.__str__(v)  # a str subclass: its plain str
     if k in ("ints", "floats"):
         if not isinstance(v, (list, tuple)):
             raise ContractError(f"{name}: expected list, got {type(v).__name__}")
@@ -328,6 +328,50 @@ def packb(obj) -> bytes:
     return p.pack(obj)
 
 
+# msgpack's own limits in `unpack`, which an in-process object never meets
+_MAX_WIRE_STR_BYTES = 4096
+_MAX_WIRE_ARRAY = 256
+_WIRE_INT_RANGE = (-(2**63), 2**64 - 1)
+
+
+def _wire_bytes_max(name: str, spec: F) -> int | None:
+    """The most bytes one field can take in a payload that passes its checker, or None when its checker
+    alone does not imply that `unpack` accepts it (a map, an unbounded int, a list or string over a wire
+    limit): then `Message.checked` takes the wire path for that message."""
+    k = spec.kind
+    key = len(name.encode()) + 1
+    if k == "bool":
+        return key + 1
+    if k == "float":
+        return key + 9
+    if k in ("int", "ints"):
+        lo, hi = _WIRE_INT_RANGE
+        if not (_finite_bounds(spec) and lo <= spec.lo and spec.hi <= hi):  # type: ignore[operator]
+            return None
+        if k == "int":
+            return key + 9
+    if k == "str":
+        n = 4 * spec.max_len  # UTF-8: at most 4 bytes a character
+        return key + 5 + n if n <= _MAX_WIRE_STR_BYTES else None
+    if k in ("ints", "floats"):
+        n = spec.length if spec.length is not None else spec.max_len
+        return key + 3 + 9 * n if n <= _MAX_WIRE_ARRAY else None
+    return None
+
+
+def wire_exact(spec: dict[str, F]) -> bool:
+    """Whether the field checkers alone accept exactly what `unpack` + the checkers accept, for any values
+    msgpack can encode: every field bounded within msgpack's limits, the whole payload within
+    MAX_PAYLOAD_BYTES."""
+    total = 1 + 2 + 1  # map header, "v", its value
+    for n, f_ in spec.items():
+        b = _wire_bytes_max(n, f_)
+        if b is None:
+            return False
+        total += b
+    return total <= MAX_PAYLOAD_BYTES
+
+
 # ---------------------------------------------------------------- messages
 
 
@@ -340,6 +384,7 @@ class Message:
     _names: ClassVar[tuple[str, ...]] = ()
     _checkers: ClassVar[tuple] = ()
     _positional: ClassVar[bool] = False
+    _wire_exact: ClassVar[bool] = False  # `checked` need not encode (schema.wire_exact)
 
     def to_dict(self) -> dict:
         d: dict[str, Any] = {"v": SCHEMA_VERSION}
@@ -376,6 +421,25 @@ class Message:
         return inst
 
     @classmethod
+    def checked(cls, obj: Message):
+        """A new instance validated as `cls.decode(obj.encode())` would be, without msgpack: the same
+        compiled checkers and `_post_validate` on the object's fields, so the same ContractError, the same
+        values and types (a tuple becomes a new list, an int in a float field a float, a string its enum),
+        and no list shared with `obj`. LocalHop hands a subscriber the publisher's message this way: the
+        in-process hop skips the codec, not the checks (docs/decisions/0029, revision). A message type
+        whose checkers do not imply msgpack's limits (a map field, say) takes the codec."""
+        if type(obj) is not cls:
+            raise ContractError(f"expected {cls.__name__}, got {type(obj).__name__}")
+        if not cls._wire_exact:
+            return cls.decode(obj.encode())
+        if cls._positional:
+            inst = cls(*[chk(getattr(obj, n)) for n, chk in cls._checkers])
+        else:
+            inst = cls(**{n: chk(getattr(obj, n)) for n, chk in cls._checkers})
+        inst._post_validate()
+        return inst
+
+    @classmethod
     def decode(cls, data):
         return cls.from_dict(unpack(data))
 
@@ -402,4 +466,5 @@ def message(cls: M) -> M:
     cls._names = names
     cls._checkers = tuple((n, compile_checker(n, s)) for n, s in cls.SPEC.items())
     cls._positional = True
+    cls._wire_exact = wire_exact(cls.SPEC)
     return cls
