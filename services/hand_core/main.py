@@ -6,9 +6,10 @@ with its own Node: its own liveliness token `alive/<service>`, `status/<service>
 topics, exactly as when it runs alone; they share one Zenoh session (identity `hand-core`, whose
 access-control row is the union of the five) and one stop flag. The hot path's hops stay inside the
 process (`[deploy] hop`): `direct` (default) makes a put call this process's subscriber in the
-putting thread with the very bytes the bus gets, so one sensor frame runs board-io -> estimator ->
-controller i -> board-io's serial write in board-io's serial thread; `session` leaves it to Zenoh's
-same-session delivery. docs/decisions/0025-colocated-hand-core.md has the measurements.
+putting thread with the message object, which the subscriber's decoder checks as it checks bus bytes
+(docs/decisions/0029 item 7; msgpack only for a bus copy someone outside reads), so one sensor frame
+runs board-io -> estimator -> controller i -> board-io's serial write in board-io's serial thread;
+`session` leaves it to Zenoh's same-session delivery. docs/decisions/0025-colocated-hand-core.md has the measurements.
 
 Safety: every node keeps its checks (board-io's stale-duty rule and WriterGate, bound here to this
 session as each finger's writer; the controllers' stale-state vent; the bus decoders on every

@@ -286,10 +286,8 @@ class _Payload:
     __slots__ = ("_data", "message")
 
     def __init__(self, data):
-        if isinstance(data, Message):
-            self._data, self.message = None, data
-        else:
-            self._data, self.message = bytes(data), None
+        self.message: Message | None = data if isinstance(data, Message) else None
+        self._data: bytes | None = None if self.message is not None else bytes(data)
 
     def to_bytes(self) -> bytes:
         d = self._data
