@@ -92,13 +92,9 @@ class HandCore:
         for n in self.nodes:
             n.info.update(colocated=IDENTITY, hop=hop)
 
-    def _thread(self, name: str, fn, rt_node: Node | None = None) -> threading.Thread:
-        """`rt_node`: this thread (and the ones it starts) gets the `[realtime]` priority, reported in that
-        node's status; the direct hop's chain runs in board-io's serial thread (decision 0030)."""
+    def _thread(self, name: str, fn) -> threading.Thread:
         def run():
             realtime.name_os_thread(name.replace("finger-controller-", "controller-"))
-            if rt_node is not None:
-                rt_node.info.update(realtime.apply_priority(self.cfg.realtime))
             try:
                 fn()
             except Exception:
@@ -112,7 +108,7 @@ class HandCore:
         self.failed: list[str] = []
         threads = [self._thread("force-estimator", self.est.run)]
         threads += [self._thread(f"finger-controller-{c.finger}", c.run) for c in self.ctls]
-        bio = self._thread("board-io", self.bio.run, rt_node=self.nodes[0] if self.hop == "direct" else None)
+        bio = self._thread("board-io", self.bio.run)
         for t in (*threads, bio):
             t.start()
         log.info("hand %s: board-io, force-estimator, finger-controllers %s in one process (pid %d), hop %s",
@@ -165,14 +161,12 @@ def main(args) -> int:
 
     cfg = hand_config(args)
     hop = hop_setting(cfg)
-    # before the session: Zenoh's threads inherit it. The direct hop's chain never crosses a Zenoh thread, so
-    # there the priority goes to board-io's threads only (its serial thread, its safety clock; decision 0030);
-    # the session hop's chain runs in Zenoh's threads, which must have it.
-    direct = hop == "direct"
-    rt = realtime.apply_scheduling(cfg.realtime, priority=not direct)
-    if direct:
-        rt.setdefault("sched", "other")
+    # the CPU mask before the session (Zenoh's threads inherit it); the priority once the nodes are set up
+    # (decision 0030): start-up's imports, TLS and tables at normal priority, then every thread at the
+    # real-time one, and the nodes' threads, started afterwards, inherit it
+    rt = realtime.apply_scheduling(cfg.realtime, priority=False)
     core = HandCore(cfg, args, hop)
+    rt.update(realtime.promote_process(cfg.realtime))
     for n in core.nodes:
         n.info.update(rt)
     rc = core.run()

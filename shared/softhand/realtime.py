@@ -22,6 +22,7 @@ from __future__ import annotations
 import gc
 import logging
 import os
+import threading
 import time
 
 log = logging.getLogger("softhand.realtime")
@@ -75,9 +76,9 @@ def apply_scheduling(rt_cfg, *, priority: bool = True, cpus: bool = True) -> dic
     """Priority and CPU mask of the calling thread and every thread it starts later (called first
     thing in a service: the whole process).
 
-    `priority=False` applies only the mask: hand-core's direct hop gives the priority to the one
-    thread that carries the chain (`apply_priority` there), not to the whole process, so a node's
-    start-up or status never runs ahead of another hand's chain (docs/decisions/0030).
+    `priority=False` applies only the mask: hand-core starts up at normal priority and takes the
+    priority afterwards (`promote_process`), so its second of imports and TLS never runs ahead of
+    another hand's chain (docs/decisions/0030).
     Returns what was applied, for the service's status (`sched`, `cpus`): `fifo:N`, or `other`
     with the reason a priority was not given."""
     info: dict[str, str] = apply_priority(rt_cfg) if priority else {}
@@ -86,14 +87,40 @@ def apply_scheduling(rt_cfg, *, priority: bool = True, cpus: bool = True) -> dic
     return info
 
 
-def apply_priority(rt_cfg) -> dict[str, str]:
-    """The `[realtime]` priority (SCHED_FIFO) or nice value of the calling thread and the threads it starts."""
+def promote_process(rt_cfg) -> dict[str, str]:
+    """`apply_priority` for every thread this process has now (Zenoh's, the caller's) and, by inheritance,
+    the ones they start later: the priority once start-up is over. Every thread that takes the GIL gets it,
+    so a normal-priority thread preempted while it holds the GIL cannot stall a real-time one (priority
+    inversion through the GIL)."""
+    me = threading.get_native_id()
+    info = apply_priority(rt_cfg)
+    if not info["sched"].startswith("fifo") and not int_setting(rt_cfg, "nice", ENV_NICE):
+        return info
+    for tid in _thread_ids():
+        if tid != me:
+            try:
+                apply_priority(rt_cfg, tid)
+            except ProcessLookupError:
+                pass  # a thread that ended meanwhile
+    return info
+
+
+def _thread_ids() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return []
+
+
+def apply_priority(rt_cfg, tid: int = 0) -> dict[str, str]:
+    """The `[realtime]` priority (SCHED_FIFO) or nice value of thread `tid` (0: the calling one) and the
+    threads it starts later."""
     info: dict[str, str] = {}
     prio = int_setting(rt_cfg, "priority", ENV_PRIORITY)
     if prio > 0:
         prio = min(prio, os.sched_get_priority_max(os.SCHED_FIFO))
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
             info["sched"] = f"fifo:{prio}"
         except (PermissionError, OSError) as e:  # no CAP_SYS_NICE, or a container without RT budget
             info["sched"] = f"other (fifo:{prio} refused: {e.strerror or e})"
@@ -103,7 +130,7 @@ def apply_priority(rt_cfg) -> dict[str, str]:
     nice = int_setting(rt_cfg, "nice", ENV_NICE)
     if nice and not info["sched"].startswith("fifo"):  # a nice value means nothing to a SCHED_FIFO thread
         try:
-            os.setpriority(os.PRIO_PROCESS, 0, nice)  # Linux: this thread, inherited by the ones it starts
+            os.setpriority(os.PRIO_PROCESS, tid, nice)  # Linux: this thread, inherited by the ones it starts
             info["sched"] += f" nice:{nice}"
         except (PermissionError, OSError) as e:
             info["sched"] += f" (nice:{nice} refused: {e.strerror or e})"

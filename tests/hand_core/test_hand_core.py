@@ -133,10 +133,10 @@ def _thread_policies(pid: int) -> dict[str, set[int]]:
     return out
 
 
-def test_direct_hop_gives_the_priority_to_board_ios_threads_only(stack_factory, session, hand_id, monkeypatch):
-    """Decision 0030: with the direct hop the chain runs in board-io's serial thread, so only board-io's threads
-    take `[realtime] priority`; the controllers' watchdogs, the estimator, Zenoh's threads and the main thread
-    stay at normal priority and cannot run ahead of another hand's chain."""
+def test_hand_core_takes_the_priority_after_start_up_on_every_thread(stack_factory, session, hand_id, monkeypatch):
+    """Decision 0030: hand-core starts up at normal priority and then puts every thread it has (Zenoh's too)
+    at `[realtime] priority`; the nodes' threads, started afterwards, inherit it. Every thread that takes the
+    GIL is at the chain's priority, so none can stall the chain by being preempted while it holds the GIL."""
     monkeypatch.setenv("SOFTHAND_RT_PRIORITY", "1")
     st = stack_factory(services=["sim-board", "hand-core"], restart=False)
     s = session()
@@ -145,15 +145,13 @@ def test_direct_hop_gives_the_priority_to_board_ios_threads_only(stack_factory, 
         wait_until(lambda: all("sched" in getattr(obs.status.get(n), "info", {}) for n in ("board-io", "force-estimator")),
                    10, what="the statuses of board-io and force-estimator")
         sched = obs.status["board-io"].info["sched"]
-        assert obs.status["force-estimator"].info["sched"] == "other"
+        assert obs.status["force-estimator"].info["sched"] == sched
         pol = _thread_policies(st.child("hand-core").proc.pid)
-        assert {"board-io-serial", "board-io", "controller-1"} <= set(pol), pol
-        others = {n: p for n, p in pol.items() if n not in ("board-io-serial", "board-io")}
-        assert all(p == {os.SCHED_OTHER} for p in others.values()), others
-        if sched == "fifo:1":
-            assert pol["board-io-serial"] == {os.SCHED_FIFO} and pol["board-io"] == {os.SCHED_FIFO}, pol
-        else:  # no CAP_SYS_NICE here: refused and said so, and nothing runs at real-time priority
+        assert {"board-io-serial", "board-io", "controller-1", "controller-3", "force-estimator"} <= set(pol), pol
+        want = os.SCHED_FIFO if sched == "fifo:1" else os.SCHED_OTHER
+        if sched != "fifo:1":  # no CAP_SYS_NICE here: refused and said so, and nothing runs at real-time priority
             assert sched.startswith("other (fifo:1 refused"), sched
-            assert pol["board-io-serial"] == {os.SCHED_OTHER}
+        wrong = {n: p for n, p in pol.items() if p != {want}}
+        assert not wrong, f"threads not at {sched}: {wrong}"
     finally:
         obs.close()
