@@ -5,12 +5,14 @@ Not a test module: benchmarks print a table and write JSON (docs/performance.md)
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import platform
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 from pathlib import Path
@@ -199,3 +201,20 @@ def table(rows: list[dict], cols: list[tuple[str, str]]) -> str:
     for r in rows:
         out.append("| " + " | ".join(fmt(r.get(k, "")) for k, _ in cols) + " |")
     return "\n".join(out)
+
+
+def module_at(rev: str, path: str, name: str):
+    """The file `path` of git revision `rev` imported as module `name` (registered in sys.modules, so its
+    dataclasses resolve): an earlier revision's code run beside this tree's in one benchmark."""
+    src = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:{path}"],
+                         check=True, capture_output=True, text=True).stdout
+    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
+        f.write(src)
+    try:
+        spec = importlib.util.spec_from_file_location(name, f.name)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)
+    finally:
+        os.unlink(f.name)
+    return mod

@@ -12,30 +12,16 @@ and decode of FingerState, SensorFrame and FingerDuty.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
-import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 
+import bench_common as bc
 from softhand import contract as new
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def load_baseline(rev: str):
-    src = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:shared/softhand/contract.py"],
-                         check=True, capture_output=True, text=True).stdout
-    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
-        f.write(src)
-    spec = importlib.util.spec_from_file_location("baseline_contract", f.name)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["baseline_contract"] = mod
-    spec.loader.exec_module(mod)
-    os.unlink(f.name)
-    return mod
+    return bc.module_at(rev, "shared/softhand/contract.py", "baseline_contract")
 
 
 def samples(c):
@@ -66,14 +52,18 @@ def main() -> int:
     print(f"{'message':<12} {'op':<7} {'baseline':>9} {'this tree':>9} {'ratio':>6}")
     worst = 0.0
     for name in sn:
-        data = sn[name].encode()
-        assert data == so[name].encode(), f"{name}: the two codecs encode differently"
+        data, data_old = sn[name].encode(), so[name].encode()
+        added = [f for f in type(sn[name]).SPEC if f not in type(so[name]).SPEC]
+        if added:  # the message grew since the baseline (issue 19's slip fields): each codec on its own bytes
+            print(f"{name}: fields added since {a.baseline}: {', '.join(added)} (each tree decodes its own bytes)")
+        else:
+            assert data == data_old, f"{name}: the two codecs encode differently"
         for op in ("encode", "decode"):
             if op == "encode":
                 fo, fn = so[name].encode, sn[name].encode
             else:
                 co, cn = type(so[name]), type(sn[name])
-                fo, fn = (lambda co=co: co.decode(data)), (lambda cn=cn: cn.decode(data))
+                fo, fn = (lambda co=co: co.decode(data_old)), (lambda cn=cn: cn.decode(data))
             t_old, t_new = [], []
             for _ in range(a.rounds):  # interleaved, so load hits both alike
                 t_old.append(per_call_ns(fo, a.n))

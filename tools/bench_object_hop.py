@@ -19,36 +19,22 @@ message in a tight loop, so this is not the cache-cold cost of a 60 Hz chain (to
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
-import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import zenoh
 
+import bench_common as bc
 from softhand.contract import FingerDuty, FingerState, SensorFrame
 from softhand.pubsub import LocalHop, LocalSample, TypedPublisher, decoder
 from softhand.topics import TOPICS
 
 HAND = "hbench"
-REPO = Path(__file__).resolve().parents[1]
-
-
 def baseline_decoder(rev: str):
     """`decoder` of `rev`'s softhand/pubsub.py, as a module inside the softhand package (its relative imports
     resolve to this tree's contract and topics, which it only reads)."""
-    src = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:shared/softhand/pubsub.py"],
-                         check=True, capture_output=True, text=True).stdout
-    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
-        f.write(src)
-    spec = importlib.util.spec_from_file_location("softhand._pubsub_baseline", f.name)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    os.unlink(f.name)
-    return mod.decoder
+    return bc.module_at(rev, "shared/softhand/pubsub.py", "softhand._pubsub_baseline").decoder
 
 
 def samples():
