@@ -150,6 +150,28 @@ def stack_pids(stack) -> dict[str, int]:
     return {c.name: c.proc.pid for c in stack.children if c.proc is not None and c.proc.poll() is None}
 
 
+SIM_CPUS_ENV = "SOFTHAND_BENCH_SIM_CPUS"  # a variant's CPU list for the simulated board (the harness, not the hand)
+
+
+def pin_sim_board(pids: dict[str, int]) -> str | None:
+    """Pin every thread of the stack's sim-board to the CPUs of SOFTHAND_BENCH_SIM_CPUS (e.g. "0"), so a variant
+    can keep the simulated board off the hand's core (`[realtime] cpus`): a real board runs on its own
+    processor. Returns the list applied, or None when unset or when there is no sim-board."""
+    text = os.environ.get(SIM_CPUS_ENV, "").strip()
+    pid = pids.get("sim-board")
+    if not text or pid is None:
+        return None
+    from softhand.realtime import parse_cpus
+
+    cpus = parse_cpus(text)
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+        except ProcessLookupError:
+            pass
+    return text
+
+
 # ------------------------------------------------------------------ stacks
 def new_endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"

@@ -76,6 +76,7 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
         time.sleep(0.5)
         bc.command_fingers(s, keys, mode)
         pids = bc.stack_pids(st)
+        sim_cpus = bc.pin_sim_board(pids)
         t_begin_ns = time.time_ns()
         c0 = bc.cpu_snapshot(pids)
         th0 = {n: bc.thread_cpu_snapshot(p) for n, p in pids.items()}
@@ -99,7 +100,7 @@ def run_stack(rate: int, frames: int, warmup_s: float, zenoh_config: str | None,
     res = analyse(log_base, t_begin_ns + int(warmup_s * 1e9), frames, rate, t_end_ns)
     threads = {n: {t: round(100 * (v - th0[n].get(t, 0.0)) / wall, 2) for t, v in th1[n].items()
                    if v - th0[n].get(t, 0.0) > 0} for n in th1 if n in th0}
-    res.update(rate_hz=rate, cpu_pct=cpu, cpu_threads_pct=threads, rss_mb=rss, loadavg_during=load, zenoh_config=zenoh_config or "default",
+    res.update(rate_hz=rate, sim_board_cpus=sim_cpus, cpu_pct=cpu, cpu_threads_pct=threads, rss_mb=rss, loadavg_during=load, zenoh_config=zenoh_config or "default",
                wall_s=round(wall, 1))
     res["profile"] = prof
     res["ctx_switches_per_frame"] = {n: v["ctx_switches_per_frame"] for n, v in prof.items()

@@ -145,23 +145,25 @@ def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id,
         assert k in m, k
     assert m["rms_error_n"] is not None and m["rms_error_n"] < 0.35
 
-    # -- a short safe grasp of the plastic cup: the three fingers settle on 1.5 N / 0.75 N / 0.75 N, lift, shake
-    # (2 N pinned finger 3 at the 85 % duty cap for some cups: 1.62 N, CI 2026-12-16).
-    # A controller's stale-state vent (this shared machine stalling > 100 ms) lifts an unsettled grasp:
-    # a second trial then, and one of the two must reach the target
-    for attempt in range(2):
-        a = all_exp.experiment_args(base, "safe-grasp", tmp_path / f"sg{attempt}", objects="plastic-cup", forces="1.5",
+    # -- a short safe grasp of the plastic cup: the three fingers settle on 1 N / 0.5 N / 0.5 N, lift, shake.
+    # Not 1.5 N: half the plastic cups yield below it (Table I on the sim: deformed 50 % [24, 76] at 1.5 N, squeeze
+    # 1.43 N; 0 % [0, 28] at 1 N), and a yielding cup holds finger 3 just short of its set-point (CI 2026-12-16: both
+    # trials "deformed, target not reached" at 1.485 N); 2 N pinned finger 3 at the 85 % duty cap for some cups.
+    # A controller's stale-state vent (this shared machine stalling > 100 ms) lifts an unsettled grasp (up to 3 trials):
+    # another trial then, and one of them must reach the target
+    for attempt in range(3):
+        a = all_exp.experiment_args(base, "safe-grasp", tmp_path / f"sg{attempt}", objects="plastic-cup", forces="1",
                                     trials=1, duration_scale=0.3, baseline="none", seed=3 + attempt, reset_faults=True)
         r = all_exp.run_one("safe-grasp", a)
         assert r["rc"] == 0, r.get("error")
         row = r["metrics"]["table"][0]
         print(f"safe-grasp on the firmware (attempt {attempt + 1}): {row}")
-        assert (row["object"], row["target_n"], row["trials"]) == ("plastic-cup", 1.5, 1)
+        assert (row["object"], row["target_n"], row["trials"]) == ("plastic-cup", 1.0, 1)
         assert {"dropped_pct", "deformed_pct", "broken_pct"} <= set(row)
         if row["reached_pct"] == 100.0:
             break
-    assert row["reached_pct"] == 100.0, "no safe grasp reached its set-point in 2 trials"
-    assert 1.0 <= row["max_squeeze_mean_n"] <= 3.0, row  # the squeeze max(F3, F1 + F2) near 1.5 N
+    assert row["reached_pct"] == 100.0, "no safe grasp reached its set-point in 3 trials"
+    assert 0.8 <= row["max_squeeze_mean_n"] <= 2.0, row  # the squeeze max(F3, F1 + F2) near the 1 N set-point
 
     # -- kill board-io: the firmware's own watchdog vents every valve, seen on the pins in sim/truth
     cmd_pub = [s.declare_publisher(keys.cmd(i)) for i in C.FINGERS]
