@@ -149,6 +149,8 @@ def test_whole_stack_on_the_firmware(fw_build, stack_factory, endpoint, hand_id,
     # Not 1.5 N: half the plastic cups yield below it (Table I on the sim: deformed 50 % [24, 76] at 1.5 N, squeeze
     # 1.43 N; 0 % [0, 28] at 1 N), and a yielding cup holds finger 3 just short of its set-point (CI 2026-12-16: both
     # trials "deformed, target not reached" at 1.485 N); 2 N pinned finger 3 at the 85 % duty cap for some cups.
+    # This trial's cup (seed 3) is a weak one: it deforms at 1 N too, but only once the squeeze is past 1 N
+    # (1.006-1.084 N in 9 runs, 8 of them reached on the first trial).
     # A controller's stale-state vent (this shared machine stalling > 100 ms) lifts an unsettled grasp (up to 3 trials):
     # another trial then, and one of them must reach the target
     for attempt in range(3):
