@@ -121,8 +121,11 @@ def check_private_dir(d: Path) -> None:
         raise CredentialsError(f"{d}: mode {stat.S_IMODE(st.st_mode):04o} lets others in; "
                                f"expected 0700 (chmod 700 {d}, then `softhand keys rotate`)")
     for f in d.iterdir():
-        fs = os.lstat(f)
         if f.name.startswith(".") and f.name != ".lock":
+            continue
+        try:
+            fs = os.lstat(f)
+        except FileNotFoundError:  # another process's `<name>.tmp`, renamed into place meanwhile
             continue
         if fs.st_uid != os.getuid() or (stat.S_ISREG(fs.st_mode) and fs.st_mode & 0o077) or stat.S_ISLNK(fs.st_mode):
             raise CredentialsError(f"{f}: must be a regular file owned by you with mode 0600 "
@@ -273,7 +276,7 @@ def ensure_credentials(d: Path | None = None, harness: bool = False, hosts: tupl
             key, cert = _make_leaf(ident, *ca, hosts=hosts)
             _write_private(d / f"{ident}.key", _pem_key(key))
             _write_private(d / f"{ident}.pem", _pem_cert(cert))
-    check_private_dir(d)
+        check_private_dir(d)  # under the lock: never beside another process's half-written key
     return d
 
 

@@ -179,3 +179,37 @@ def test_runtime_folder_planted_by_someone_else_is_refused(tmp_path, monkeypatch
         os.chown(d, 65534, 65534)
         with pytest.raises(ConfigError, match="uid 65534"):
             runtime_dir("h1", "tcp/127.0.0.1:7001")
+
+
+def test_the_check_skips_a_key_another_process_renames_meanwhile(tmp_path, monkeypatch):
+    """`softhand up` and `softhand status` on a fresh home create the keys at once (CI 2026-12-16: `up` exited in
+    its first second): a check that lists `<name>.tmp` and then finds it renamed into place must pass over it."""
+    d = S.ensure_credentials(tmp_path / "keys")
+    (d / "router.key.tmp").write_bytes(b"")
+    os.chmod(d / "router.key.tmp", 0o600)
+    real = os.lstat
+
+    def lstat(p, *a, **k):
+        if str(p).endswith(".tmp"):
+            raise FileNotFoundError(p)
+        return real(p, *a, **k)
+
+    monkeypatch.setattr(S.os, "lstat", lstat)
+    S.check_private_dir(d)
+
+
+FIRST_USE = r"""
+import sys
+from softhand import security as S
+S.ensure_credentials(sys.argv[1], harness=sys.argv[2] == "1")
+print(open(sys.argv[1] + "/ca.pem").read().splitlines()[1])
+"""
+
+
+def test_many_processes_on_a_fresh_folder_share_one_ca(tmp_path):
+    d = str(tmp_path / "keys")
+    procs = [subprocess.Popen([sys.executable, "-c", FIRST_USE, d, str(k % 2)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for k in range(8)]
+    outs = [p.communicate(timeout=60) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [e[-500:] for _, e in outs]
+    assert len({o for o, _ in outs}) == 1, "every process sees the same CA"
