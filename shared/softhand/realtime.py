@@ -72,7 +72,7 @@ def int_setting(cfg, name: str, env: str) -> int:
         return 0
 
 
-def apply_scheduling(rt_cfg, *, priority: bool = True, cpus: bool = True) -> dict[str, str]:
+def apply_scheduling(rt_cfg, *, priority: bool = True) -> dict[str, str]:
     """Priority and CPU mask of the calling thread and every thread it starts later (called first
     thing in a service: the whole process).
 
@@ -82,8 +82,7 @@ def apply_scheduling(rt_cfg, *, priority: bool = True, cpus: bool = True) -> dic
     Returns what was applied, for the service's status (`sched`, `cpus`): `fifo:N`, or `other`
     with the reason a priority was not given."""
     info: dict[str, str] = apply_priority(rt_cfg) if priority else {}
-    if cpus:
-        info.update(_apply_cpus(rt_cfg))
+    info.update(_apply_cpus(rt_cfg))
     return info
 
 
@@ -98,10 +97,7 @@ def promote_process(rt_cfg) -> dict[str, str]:
         return info
     for tid in _thread_ids():
         if tid != me:
-            try:
-                apply_priority(rt_cfg, tid)
-            except ProcessLookupError:
-                pass  # a thread that ended meanwhile
+            apply_priority(rt_cfg, tid)  # a thread that ended meanwhile is reported refused, and ignored
     return info
 
 
